@@ -1,0 +1,52 @@
+"""Run shard tasks: in this process (1 worker) or a local process pool (one decode thread
+each). Tasks run longest first; the output never depends on the worker count."""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from typing import Any
+
+from .execute import ExecContext, run_shard
+from .plan import ShardTask
+
+OnDone = Callable[[ShardTask, dict[str, Any]], None]
+
+
+def _init_worker() -> None:
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = "1"
+    import cv2
+
+    cv2.setNumThreads(1)
+
+
+def longest_first(shards: list[ShardTask]) -> list[ShardTask]:
+    return sorted(shards, key=lambda s: (-s.est_bytes, s.index))
+
+
+def run_local(shards: list[ShardTask], ctx: ExecContext, workers: int, on_done: OnDone) -> None:
+    ordered = longest_first(shards)
+    if workers <= 1 or len(ordered) <= 1:
+        for shard in ordered:
+            on_done(shard, run_shard(shard, ctx))
+        return
+    spawn = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(workers, mp_context=spawn, initializer=_init_worker) as pool:
+        queue = list(ordered)
+        running: dict[Any, ShardTask] = {}
+        try:
+            # keep at most 2 tasks per worker in flight, so memory stays bounded
+            while queue or running:
+                while queue and len(running) < 2 * workers:
+                    shard = queue.pop(0)
+                    running[pool.submit(run_shard, shard, ctx)] = shard
+                done, _ = wait(running, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    on_done(running.pop(fut), fut.result())
+        except BaseException:
+            for fut in running:
+                fut.cancel()
+            raise

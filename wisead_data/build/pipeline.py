@@ -1,0 +1,301 @@
+"""`build`: scan -> plan -> execute -> finalize, resumable (DESIGN section 2)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pyarrow.parquet as pq
+
+from ..errors import RawLayoutError, ResumeError, UsageError
+from ..sources import get_source
+from ..sources.base import ClipScan, Reject, Source, SourceOptions
+from ..templates import load_templates
+from .execute import ExecContext, reject_rows
+from .executors import run_local
+from .manifest import Manifest, build_counts, merge_rejects, now_utc
+from .plan import (
+    DEFAULT_SHARD_SIZE,
+    BuildConfig,
+    ShardTask,
+    cut_shards,
+    plan_hash,
+    sha256_json,
+    sort_and_limit,
+)
+from .shards import write_json_atomic, write_table
+
+Progress = Callable[[str, int, int], None]  # (stage, done, total)
+
+
+@dataclass
+class BuildResult:
+    manifest: Manifest
+    seconds: float
+    shards_run: int
+    shards_reused: int
+    up_to_date: bool
+
+
+def make_options(src: Source, options: dict[str, Any] | None) -> SourceOptions:
+    """The source's options dataclass from a plain dict; unknown names are a usage error."""
+    options = {k: v for k, v in (options or {}).items() if v is not None}
+    fields = {f.name: f for f in dataclasses.fields(src.Options)}
+    unknown = sorted(set(options) - set(fields))
+    if unknown:
+        flags = ", ".join("--" + k.replace("_", "-") for k in unknown)
+        valid = ", ".join("--" + k.replace("_", "-") for k in fields) or "none"
+        raise UsageError(f"{flags} does not apply to source {src.name!r} (its options: {valid})")
+    for name, value in options.items():
+        if isinstance(value, list):
+            options[name] = tuple(value)
+    return src.Options(**options)
+
+
+def clean_source(out: Path, source: str) -> None:
+    """Remove every output of `source` in the corpus, manifest first (the commit point)."""
+    (out / "manifests" / f"{source}.json").unlink(missing_ok=True)
+    for folder in (out / "samples" / source, out / "frames" / source, out / "_work" / source):
+        shutil.rmtree(folder, ignore_errors=True)
+    (out / "rejects" / f"{source}.parquet").unlink(missing_ok=True)
+
+
+def _remove_temp_files(out: Path, source: str) -> None:
+    for folder in (out / "samples" / source, out / "frames" / source, out / "_work" / source):
+        if folder.is_dir():
+            for tmp in folder.rglob(".*.tmp"):
+                tmp.unlink(missing_ok=True)
+
+
+def _has_output(out: Path, source: str) -> bool:
+    return any(
+        p.exists()
+        for p in (out / "samples" / source, out / "frames" / source,
+                  out / "manifests" / f"{source}.json", out / "rejects" / f"{source}.parquet")
+    )
+
+
+def _diff(saved: dict[str, Any], current: dict[str, Any], prefix: str = "") -> list[str]:
+    out = []
+    for key in sorted(set(saved) | set(current)):
+        a, b = saved.get(key), current.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += _diff(a, b, f"{prefix}{key}.")
+        elif a != b:
+            out.append(f"{prefix}{key} {json.dumps(a)} -> {json.dumps(b)}")
+    return out
+
+
+def _check_resume(work: Path, config: BuildConfig, phash: str, n_shards: int) -> bool:
+    """True when a saved plan matches (resume); raise when it differs; False when none."""
+    plan_file = work / "plan.json"
+    if not plan_file.exists():
+        return False
+    saved = json.loads(plan_file.read_text())
+    if saved.get("config_hash") != config.hash:
+        changes = "; ".join(_diff(saved.get("config", {}), config.hashed())) or "unknown"
+        raise ResumeError(
+            f"the corpus already holds a {config.source} build with another config ({changes}); "
+            "rerun with --overwrite to rebuild it, or repeat the earlier options to resume"
+        )
+    if saved.get("plan_hash") != phash:
+        raise ResumeError(
+            f"the raw {config.source} release differs from the one the saved plan was made from "
+            f"({saved.get('shards')} shard tasks then, {n_shards} now, or changed annotations); "
+            "rerun with --overwrite to rebuild from the current release"
+        )
+    return True
+
+
+def _marker_valid(out: Path, marker_file: Path, phash: str) -> dict[str, Any] | None:
+    try:
+        marker = json.loads(marker_file.read_text())
+    except (OSError, ValueError):
+        return None
+    if marker.get("plan_hash") != phash:
+        return None
+    files = list(marker["files"]) + ([marker["reject_file"]] if marker["reject_file"] else [])
+    for f in files:
+        p = out / f["path"]
+        if not p.is_file() or p.stat().st_size != f["bytes"]:
+            return None
+    return marker
+
+
+def _select_splits(scans: list[ClipScan], splits: tuple[str, ...] | None) -> None:
+    """Samples and rejects of unselected splits become skipped (`split_not_selected`)."""
+    if not splits:
+        return
+    for scan in scans:
+        if scan.task is not None:
+            keep = [s for s in scan.task.samples if s.split in splits]
+            scan.skipped["split_not_selected"] += len(scan.task.samples) - len(keep)
+            scan.task.samples = keep
+        kept: list[Reject] = [r for r in scan.rejects if r.split is None or r.split in splits]
+        scan.skipped["split_not_selected"] += len(scan.rejects) - len(kept)
+        scan.rejects = kept
+
+
+def scan_source(
+    src: Source, raw: Path, options: SourceOptions, limit: int | None,
+    splits: tuple[str, ...] | None,
+) -> list[ClipScan]:
+    if not raw.is_dir():
+        raise RawLayoutError(
+            f"{raw}: raw {src.name} release not found; expected a folder laid out as: "
+            f"{src.layout.splitlines()[0] if src.layout else '(see wisead-data sources)'}"
+        )
+    scans = sort_and_limit(list(src.scan(raw, options)), limit)
+    _select_splits(scans, splits)
+    return scans
+
+
+def build(
+    source: str,
+    raw: Path,
+    out: Path,
+    *,
+    workers: int = 1,
+    overwrite: bool = False,
+    limit: int | None = None,
+    splits: tuple[str, ...] | list[str] | None = None,
+    shard_size: int = DEFAULT_SHARD_SIZE,
+    jpeg_quality: int = 95,
+    max_side: int | None = None,
+    options: dict[str, Any] | None = None,
+    quiet: bool = True,
+    progress: Progress | None = None,
+) -> BuildResult:
+    """Build `source` from the raw release at `raw` into the corpus at `out`.
+
+    Rerunning the same call resumes from the completion markers; `overwrite` starts clean.
+    """
+    started = time.monotonic()
+    src = get_source(source)
+    if workers < 1:
+        raise UsageError(f"--workers {workers}: expected 1 or more")
+    if not 1 <= jpeg_quality <= 100:
+        raise UsageError(f"--jpeg-quality {jpeg_quality}: expected 1..100")
+    if limit is not None and limit < 0:
+        raise UsageError(f"--limit {limit}: expected 0 or more")
+    unknown_splits = sorted(set(splits or ()) - set(src.splits))
+    if unknown_splits:
+        raise UsageError(
+            f"--split {', '.join(unknown_splits)}: {source} has splits {', '.join(src.splits)}"
+        )
+    opts = make_options(src, options)
+    config = BuildConfig(
+        source=source, shard_size=shard_size, jpeg_quality=jpeg_quality, max_side=max_side,
+        limit=limit, splits=tuple(sorted(splits)) if splits else None, options=opts.to_dict(),
+    )
+    raw, out = Path(raw).resolve(), Path(out).resolve()
+    work = out / "_work" / source
+    if overwrite:
+        clean_source(out, source)
+
+    if progress:
+        progress("scan", 0, 0)
+    scans = scan_source(src, raw, opts, limit, config.splits)
+    clips = [s.task for s in scans if s.task is not None and s.task.samples]
+    shards = cut_shards(clips, shard_size)
+    phash = plan_hash(config.hash, shards, clips)
+    resuming = _check_resume(work, config, phash, len(shards))
+    if not resuming and _has_output(out, source):
+        raise ResumeError(
+            f"{out} already holds {source} output without a saved plan (an older or foreign "
+            "build); rerun with --overwrite to replace it"
+        )
+    manifest_path = out / "manifests" / f"{source}.json"
+    if resuming and manifest_path.exists():
+        manifest = Manifest.load(manifest_path)
+        if manifest.plan_hash == phash:
+            return BuildResult(manifest, time.monotonic() - started, 0, len(shards), True)
+
+    scan_rejects = [r for s in scans for r in s.rejects]
+    if not resuming:
+        work.mkdir(parents=True, exist_ok=True)
+        write_table(out, f"_work/{source}/scan-rejects.parquet",
+                    reject_rows(source, scan_rejects), "rejects")
+        plan = {
+            "source": source, "config": config.hashed(), "config_hash": config.hash,
+            "plan_hash": phash, "shards": len(shards),
+            "shard_tasks": [
+                {"name": s.name, "clips": len(s.clips), "est_bytes": s.est_bytes,
+                 "first_clip": s.clips[0].clip_id, "last_clip": s.clips[-1].clip_id}
+                for s in shards
+            ],
+        }
+        write_json_atomic(work / "plan.json", json.dumps(plan, indent=1))
+    _remove_temp_files(out, source)
+
+    ctx = ExecContext(source, raw, out, phash, jpeg_quality, max_side)
+    markers: dict[str, dict[str, Any]] = {}
+    pending: list[ShardTask] = []
+    for shard in shards:
+        marker = _marker_valid(out, ctx.marker_path(shard.name), phash)
+        if marker is not None:
+            markers[shard.name] = marker
+        else:
+            pending.append(shard)
+    total_clips = len(clips)
+    done_clips = sum(len(s.clips) for s in shards if s.name in markers)
+    if progress:
+        progress("build", done_clips, total_clips)
+
+    def on_done(shard: ShardTask, marker: dict[str, Any]) -> None:
+        nonlocal done_clips
+        markers[shard.name] = marker
+        done_clips += len(shard.clips)
+        if progress:
+            progress("build", done_clips, total_clips)
+
+    run_local(pending, ctx, workers, on_done)
+    manifest = finalize(out, src, config, phash, scans, [markers[s.name] for s in shards])
+    return BuildResult(
+        manifest, time.monotonic() - started, len(pending), len(shards) - len(pending), False
+    )
+
+
+def finalize(
+    out: Path, src: Source, config: BuildConfig, phash: str, scans: list[ClipScan],
+    markers: list[dict[str, Any]],
+) -> Manifest:
+    """Merge the shard markers into the manifest, written last and atomically."""
+    source = src.name
+    reject_parts = [out / "_work" / source / "scan-rejects.parquet"] + [
+        out / m["reject_file"]["path"] for m in markers if m["reject_file"]
+    ]
+    rejects_file = merge_rejects(out, source, reject_parts)
+    skipped: Counter[str] = Counter()
+    for s in scans:
+        skipped.update(s.skipped)
+    counts = build_counts(
+        records=sum(s.records for s in scans),
+        candidates=sum(s.candidates for s in scans),
+        markers=markers,
+        scan_rejects=Counter(r.reason for s in scans for r in s.rejects),
+        skipped=skipped,
+    )
+    used = {sp.template for s in scans if s.task for sp in s.task.samples}
+    templates = [t.manifest_entry() for t in load_templates(source).values() if t.ref in used]
+    shard_files = [f for m in markers for f in m["files"]]
+    shard_files.sort(key=lambda f: (f["table"], f["path"]))
+    shard_files.append(rejects_file.to_dict())
+    if pq.read_metadata(out / rejects_file.path).num_rows != counts.rejects_total:
+        raise RuntimeError("reject rows and reject counts differ (a pipeline bug)")
+    manifest = Manifest(
+        source=source, created_at=now_utc(), config=config.hashed(), config_hash=config.hash,
+        plan_hash=phash, templates=templates, counts=counts, shards=shard_files,
+    )
+    manifest.write(out / "manifests" / f"{source}.json")
+    return manifest
+
+
+__all__ = ["BuildResult", "build", "finalize", "sha256_json"]

@@ -1,0 +1,118 @@
+"""Build config and plan: sorted clips cut into shard tasks by estimated output bytes.
+
+The plan never depends on the worker count or the executor, so neither does the output. Its
+hash (over the config hash and every shard's clip ids) is saved; a resume whose plan differs
+is refused.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+from dataclasses import dataclass, field
+from typing import Any
+
+from ..errors import UsageError
+from ..sources.base import ClipScan, ClipTask
+
+DEFAULT_SHARD_SIZE = 256 * 1024**2
+_SIZE = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*([KMGT]?)(I?B)?\s*$", re.IGNORECASE)
+
+
+def parse_size(text: str | int) -> int:
+    """Bytes in a size such as `256MB`, `1.5G`, `64KiB` or `1000000` (units of 1024)."""
+    if isinstance(text, int):
+        return text
+    m = _SIZE.match(text)
+    if not m:
+        raise UsageError(
+            f"--shard-size {text!r} is not a size; expected e.g. 256MB, 1GB or 500000000"
+        )
+    value = float(m.group(1)) * 1024 ** "_KMGT".index((m.group(2) or "_").upper())
+    if value < 1:
+        raise UsageError(f"--shard-size {text!r} must be at least 1 byte")
+    return int(value)
+
+
+@dataclass(frozen=True)
+class BuildConfig:
+    """What decides a build's output. `hashed()` is what a resume must match."""
+
+    source: str
+    shard_size: int = DEFAULT_SHARD_SIZE
+    jpeg_quality: int = 95
+    max_side: int | None = None
+    limit: int | None = None
+    splits: tuple[str, ...] | None = None
+    options: dict[str, Any] = field(default_factory=dict)
+
+    def hashed(self) -> dict[str, Any]:
+        return {
+            "source": self.source,
+            "shard_size": self.shard_size,
+            "jpeg_quality": self.jpeg_quality,
+            "max_side": self.max_side,
+            "limit": self.limit,
+            "splits": list(self.splits) if self.splits else None,
+            "options": self.options,
+        }
+
+    @property
+    def hash(self) -> str:
+        return sha256_json(self.hashed())
+
+
+def sha256_json(value: Any) -> str:
+    text = json.dumps(value, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+@dataclass
+class ShardTask:
+    """A fixed slice of the sorted clips; executed as a pure function of (slice, config)."""
+
+    index: int
+    clips: list[ClipTask]
+
+    @property
+    def est_bytes(self) -> int:
+        return sum(c.est_bytes for c in self.clips)
+
+    @property
+    def name(self) -> str:
+        return f"part-{self.index:05d}"
+
+
+def cut_shards(clips: list[ClipTask], shard_size: int) -> list[ShardTask]:
+    """Consecutive clips (already sorted) grouped until a shard reaches `shard_size` bytes."""
+    shards: list[ShardTask] = []
+    current: list[ClipTask] = []
+    size = 0
+    for clip in clips:
+        current.append(clip)
+        size += clip.est_bytes
+        if size >= shard_size:
+            shards.append(ShardTask(len(shards), current))
+            current, size = [], 0
+    if current:
+        shards.append(ShardTask(len(shards), current))
+    return shards
+
+
+def sort_and_limit(scans: list[ClipScan], limit: int | None) -> list[ClipScan]:
+    scans.sort(key=lambda s: s.clip_id)
+    for prev, nxt in zip(scans, scans[1:], strict=False):
+        if prev.clip_id == nxt.clip_id:
+            raise RuntimeError(f"source yielded clip {prev.clip_id!r} twice (a scanner bug)")
+    return scans[:limit] if limit is not None else scans
+
+
+def plan_hash(config_hash: str, shards: list[ShardTask], clips: list[ClipTask]) -> str:
+    """Hash of the config, the shard cut and every clip task's content (frames, samples)."""
+    h = hashlib.sha256(config_hash.encode())
+    for shard in shards:
+        h.update(f"|{shard.name}:{len(shard.clips)}".encode())
+    for clip in clips:
+        h.update(repr(clip).encode())
+    return h.hexdigest()

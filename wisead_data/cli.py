@@ -1,0 +1,139 @@
+"""The `wisead-data` command: parse, call the library, render. One screen a command."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from .errors import WiseadError
+
+app = typer.Typer(
+    name="wisead-data",
+    help="Rebuild the WiseAD driving-VLM corpus from the raw public releases.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+RawOpt = Annotated[Path, typer.Option("--raw", help="Root folder of the raw release.")]
+OutOpt = Annotated[Path, typer.Option("--out", help="Corpus folder (created if missing).")]
+QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")]
+WorkersOpt = Annotated[int, typer.Option("--workers", "-w", help="Local worker processes.")]
+
+
+@contextmanager
+def user_errors() -> Iterator[None]:
+    """Library errors become one line on stderr and a non-zero exit code; never a traceback."""
+    try:
+        yield
+    except WiseadError as exc:
+        typer.echo(f"Error: {exc}", err=True)
+        raise typer.Exit(exc.exit_code) from None
+    except KeyboardInterrupt:
+        typer.echo("Interrupted: rerun the same command to resume.", err=True)
+        raise typer.Exit(130) from None
+
+
+@app.command()
+def sources() -> None:
+    """List the sources, their tasks and templates, and the raw layout each expects."""
+    from .sources import all_sources
+    from .templates import load_templates
+
+    with user_errors():
+        for src in all_sources():
+            refs = ", ".join(t.ref for t in load_templates(src.name).values())
+            typer.echo(f"{src.name}")
+            typer.echo(f"  tasks:     {', '.join(src.tasks)}")
+            typer.echo(f"  splits:    {', '.join(src.splits)}")
+            typer.echo(f"  templates: {refs}")
+            typer.echo("  raw layout:")
+            for line in src.layout.splitlines():
+                typer.echo(f"    {line.strip()}")
+
+
+@app.command()
+def build(
+    source: Annotated[str, typer.Argument(help="Source name (see `wisead-data sources`).")],
+    raw: RawOpt,
+    out: OutOpt,
+    split: Annotated[list[str] | None, typer.Option(help="Build only this split (repeatable).")]
+    = None,
+    limit: Annotated[int | None, typer.Option(help="Build only the first N clips.")] = None,
+    workers: WorkersOpt = 1,
+    shard_size: Annotated[str, typer.Option(help="Target output bytes per shard task.")]
+    = "256MB",
+    jpeg_quality: Annotated[int, typer.Option(help="JPEG quality of encoded frames.")] = 95,
+    max_side: Annotated[int | None, typer.Option(help="Downscale frames to this longer side.")]
+    = None,
+    resume: Annotated[bool, typer.Option(
+        "--resume/--overwrite", help="Resume from completion markers, or start clean.")] = True,
+    stride: Annotated[int | None, typer.Option(
+        help="carla: frames between sample positions.", rich_help_panel="Source options")] = None,
+    val_weathers: Annotated[str | None, typer.Option(
+        help="carla: comma-separated weather ids of the val split (default 12,13,20).",
+        rich_help_panel="Source options")] = None,
+    drop_no_risk: Annotated[bool, typer.Option(
+        help="drama: skip records with Risk == No.", rich_help_panel="Source options")] = False,
+    cut_suggestion: Annotated[bool, typer.Option(
+        help="drama: cut suggestions at the first '('.", rich_help_panel="Source options")]
+    = False,
+    quiet: QuietOpt = False,
+) -> None:
+    """Build one source into the corpus: scan, plan, execute, finalize (resumable)."""
+    from .build.pipeline import build as run_build
+    from .build.plan import parse_size
+    from .report import build_summary, progress_bar
+
+    with user_errors():
+        options = {
+            "stride": stride,
+            "val_weathers": _int_list(val_weathers, "--val-weathers") if val_weathers else None,
+            "drop_no_risk": drop_no_risk or None,
+            "cut_suggestion": cut_suggestion or None,
+        }
+        with progress_bar(not quiet) as progress:
+            result = run_build(
+                source, raw, out, workers=workers, overwrite=not resume, limit=limit,
+                splits=split, shard_size=parse_size(shard_size), jpeg_quality=jpeg_quality,
+                max_side=max_side, options=options, progress=progress,
+            )
+        for line in build_summary(result):
+            typer.echo(line)
+
+
+@app.command()
+def demo(
+    out: Annotated[Path, typer.Option("--out", help="Folder for the demo corpus.")] = Path(
+        "demo-corpus"
+    ),
+    workers: WorkersOpt = 1,
+    quiet: QuietOpt = False,
+) -> None:
+    """Build the whole corpus from small synthetic raw releases in the real layouts."""
+    from .synthetic.demo import run_demo
+    from .report import progress_bar
+
+    with user_errors():
+        with progress_bar(not quiet) as progress:
+            lines = run_demo(out, workers=workers, progress=progress)
+        for line in lines:
+            typer.echo(line)
+
+
+def _int_list(text: str, flag: str) -> list[int]:
+    from .errors import UsageError
+
+    try:
+        return [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        message = f"{flag} {text!r}: expected comma-separated integers, e.g. 12,13,20"
+        raise UsageError(message) from None
+
+
+def main() -> None:
+    app()

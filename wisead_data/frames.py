@@ -1,0 +1,213 @@
+"""Frame selection and pixels: the uniform 5-frame rule, GIF/video decoding, JPEG in and out.
+
+Definitions (DESIGN section 6):
+- uniform 5 frames over an inclusive range [a, b]: index_k = a + floor(k(b - a)/4 + 1/2);
+- a time window [t0, t1] s on a video of fps f and n decoded frames: a = floor(t0 f),
+  b = min(floor(t1 f), n - 1); b < a is a bad range; b = a repeats the one frame.
+Frame counts always come from decoding, never from container metadata.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+N_FRAMES = 5
+
+
+class FrameError(Exception):
+    """A frame file or video that cannot be read (the caller turns it into a reject)."""
+
+
+def uniform_indices(a: int, b: int, k: int = N_FRAMES) -> list[int]:
+    """`k` indices spread uniformly over the inclusive range [a, b], both ends included.
+
+    Exact integer arithmetic for floor(i(b - a)/(k - 1) + 1/2); not NumPy's half-to-even.
+    """
+    if b < a:
+        raise ValueError(f"empty frame range [{a}, {b}]")
+    if k == 1:
+        return [a]
+    span = b - a
+    return [a + (2 * i * span + (k - 1)) // (2 * (k - 1)) for i in range(k)]
+
+
+def window_range(t0: float, t1: float, fps: float, n: int) -> tuple[int, int] | None:
+    """Inclusive frame range of the window [t0, t1] s, or None when it selects no frame."""
+    a = math.floor(t0 * fps)
+    b = min(math.floor(t1 * fps), n - 1)
+    if a < 0 or b < a:
+        return None
+    return a, b
+
+
+# ---------------------------------------------------------------------------------------------
+# JPEG
+
+
+@dataclass(frozen=True)
+class EncodedFrame:
+    data: bytes
+    width: int
+    height: int
+
+
+def jpeg_size(data: bytes) -> tuple[int, int]:
+    """(width, height) read from a JPEG header without decoding pixels."""
+    from PIL import Image
+
+    if not data.startswith(b"\xff\xd8"):
+        raise FrameError("not a JPEG (no SOI marker)")
+    try:
+        with Image.open(io.BytesIO(data)) as im:
+            if im.format != "JPEG":
+                raise FrameError(f"not a JPEG ({im.format})")
+            return int(im.width), int(im.height)
+    except FrameError:
+        raise
+    except Exception as exc:  # PIL raises many types for a broken header
+        raise FrameError(f"unreadable JPEG header ({exc})") from None
+
+
+def decode_image(data: bytes) -> np.ndarray:
+    """RGB uint8 pixels of an encoded image (JPEG, PNG, ...)."""
+    import cv2
+
+    arr = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
+    if arr is None:
+        raise FrameError("undecodable image")
+    return np.ascontiguousarray(arr[:, :, ::-1])
+
+
+def encode_jpeg(rgb: np.ndarray, quality: int = 95) -> EncodedFrame:
+    """JPEG bytes of RGB uint8 pixels (libjpeg via OpenCV; deterministic)."""
+    import cv2
+
+    ok, buf = cv2.imencode(
+        ".jpg", np.ascontiguousarray(rgb[:, :, ::-1]), [cv2.IMWRITE_JPEG_QUALITY, int(quality)]
+    )
+    if not ok:
+        raise FrameError("JPEG encoding failed")
+    return EncodedFrame(buf.tobytes(), int(rgb.shape[1]), int(rgb.shape[0]))
+
+
+def fit_max_side(rgb: np.ndarray, max_side: int | None) -> np.ndarray:
+    """`rgb` scaled down (area filter) so that its longer side is at most `max_side`."""
+    if not max_side:
+        return rgb
+    h, w = rgb.shape[:2]
+    if max(h, w) <= max_side:
+        return rgb
+    import cv2
+
+    scale = max_side / max(h, w)
+    size = (max(1, round(w * scale)), max(1, round(h * scale)))
+    return cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
+
+
+def crop_fraction(rgb: np.ndarray, box: Sequence[float]) -> np.ndarray:
+    """The part of `rgb` inside (x0, y0, x1, y1) given as fractions of width and height."""
+    h, w = rgb.shape[:2]
+    x0, y0, x1, y1 = box
+    return rgb[round(y0 * h) : round(y1 * h), round(x0 * w) : round(x1 * w)]
+
+
+def image_file_frame(
+    data: bytes,
+    *,
+    crop: Sequence[float] | None = None,
+    max_side: int | None = None,
+    quality: int = 95,
+) -> EncodedFrame:
+    """A stored frame from an image file's bytes: JPEG passed through byte for byte unless a
+    crop or resize is needed; anything else decoded once and encoded once as JPEG."""
+    if crop is None and data.startswith(b"\xff\xd8"):
+        width, height = jpeg_size(data)
+        if not max_side or max(width, height) <= max_side:
+            return EncodedFrame(data, width, height)
+    rgb = decode_image(data)
+    if crop is not None:
+        rgb = crop_fraction(rgb, crop)
+        if rgb.size == 0:
+            raise FrameError(f"crop {tuple(crop)} leaves no pixels")
+    return encode_jpeg(fit_max_side(rgb, max_side), quality)
+
+
+# ---------------------------------------------------------------------------------------------
+# GIF and video
+
+
+@dataclass
+class DecodedClip:
+    """Every decoded frame of a clip (RGB uint8), with start times in seconds when known."""
+
+    frames: list[np.ndarray]
+    times: list[float | None]
+    fps: float | None
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+
+def decode_gif(path: Path) -> DecodedClip:
+    """All frames of an animated GIF, each composited to full RGB (palette, transparency and
+    disposal honoured by Pillow's sequential seek), with times from the frame durations."""
+    from PIL import Image, ImageSequence
+
+    try:
+        with Image.open(path) as im:
+            if im.format != "GIF":
+                raise FrameError(f"not a GIF ({im.format})")
+            frames: list[np.ndarray] = []
+            times: list[float | None] = []
+            clock: float | None = 0.0
+            for frame in ImageSequence.Iterator(im):
+                frames.append(np.asarray(frame.convert("RGB")))
+                times.append(None if clock is None else round(clock, 6))
+                duration: Any = frame.info.get("duration")
+                clock = None if (clock is None or not duration) else clock + duration / 1000.0
+    except FrameError:
+        raise
+    except FileNotFoundError:
+        raise
+    except Exception as exc:
+        raise FrameError(f"undecodable GIF ({type(exc).__name__}: {exc})") from None
+    if not frames:
+        raise FrameError("GIF has no frames")
+    return DecodedClip(frames, times, None)
+
+
+def decode_video(path: Path) -> DecodedClip:
+    """All frames of a video file (OpenCV), counted by decoding, times from the stream."""
+    import cv2
+
+    if not path.is_file():
+        raise FileNotFoundError(path)
+    cap = cv2.VideoCapture(str(path))
+    try:
+        if not cap.isOpened():
+            raise FrameError("undecodable video (OpenCV cannot open it)")
+        fps = float(cap.get(cv2.CAP_PROP_FPS)) or None
+        frames: list[np.ndarray] = []
+        times: list[float | None] = []
+        while True:
+            ok, bgr = cap.read()
+            if not ok:
+                break
+            frames.append(np.ascontiguousarray(bgr[:, :, ::-1]))
+            times.append(len(times) / fps if fps else None)
+    finally:
+        cap.release()
+    if not frames:
+        raise FrameError("video has no decodable frames")
+    return DecodedClip(frames, times, fps)
+
+
+def decode_clip(path: Path, kind: str) -> DecodedClip:
+    return decode_gif(path) if kind == "gif" else decode_video(path)
