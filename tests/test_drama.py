@@ -35,8 +35,11 @@ def _rec(folder: str, frame: str, caption: str, suggestion: str, **kw: Any) -> d
     rec = {
         "s3_fileUrl": f"{URL}combined/{folder}/frame_{frame}.png",
         "s3_instructionReference": f"{URL}combined/{folder}/movie.gif",
-        "Risk": "Yes", "Caption": caption, "Suggestions (to the ego car)": suggestion,
-        "Intention of Ego-vehicle": "turn left", "geometry": [["1.5", "2"], [3, 4], [5, 6], [7, 8]],
+        "Risk": "Yes",
+        "Caption": caption,
+        "Suggestions (to the ego car)": suggestion,
+        "Intention of Ego-vehicle": "turn left",
+        "geometry": [["1.5", "2"], [3, 4], [5, 6], [7, 8]],
     }
     rec.update(kw)
     return rec
@@ -57,10 +60,20 @@ def test_scan_maps_urls_of_both_folder_forms_to_clips(tmp_path: Path) -> None:
     titan = scans[1].task
     assert titan.video.path == "combined/titan/clip_305_000786/movie.gif"
     assert [(s.id, s.question, s.answer, s.references, s.template) for s in titan.samples] == [
-        ("drama/titan/clip_305_000786/risk", RISK_Q, "A pedestrian on the right.",
-         ["A pedestrian on the right."], "drama.risk@1"),
-        ("drama/titan/clip_305_000786/suggestion", SUGGESTION_Q, "Slow down", ["Slow down"],
-         "drama.suggestion@1"),
+        (
+            "drama/titan/clip_305_000786/risk",
+            RISK_Q,
+            "A pedestrian on the right.",
+            ["A pedestrian on the right."],
+            "drama.risk@1",
+        ),
+        (
+            "drama/titan/clip_305_000786/suggestion",
+            SUGGESTION_Q,
+            "Slow down",
+            ["Slow down"],
+            "drama.suggestion@1",
+        ),
     ]
     meta = titan.samples[0].meta
     assert meta["geometry"] == [[1, 2], [3, 4], [5, 6], [7, 8]]
@@ -88,8 +101,13 @@ def test_scan_rejects_each_dirty_record_with_reason_and_detail(tmp_path: Path) -
     escape["s3_instructionReference"] = f"{URL}combined/../../../etc/movie.gif"
     non_gif = _rec("titan/clip_5_000005", "000005", "A car.", "   ")
     non_gif["s3_instructionReference"] = f"{URL}combined/titan/clip_5_000005/clip.mp4"
-    records = [no_caption, escape, non_gif, "not a record", _rec("a/b", "1", "N/A", "N/A",
-                                                                   geometry=[])]
+    records = [
+        no_caption,
+        escape,
+        non_gif,
+        "not a record",
+        _rec("a/b", "1", "N/A", "N/A", geometry=[]),
+    ]
     _write_tree(tmp_path, records, {})
     scans = _scan(tmp_path)
     rejects = sorted(
@@ -98,10 +116,18 @@ def test_scan_rejects_each_dirty_record_with_reason_and_detail(tmp_path: Path) -
     assert rejects == [
         (0, "risk", "bad_record", "missing keys: s3_fileUrl, Caption"),
         (0, "suggestion", "bad_record", "missing keys: s3_fileUrl, Caption"),
-        (1, "risk", "path_escape",
-         "s3_instructionReference 'combined/../../../etc/movie.gif' resolves outside the raw root"),
-        (1, "suggestion", "path_escape",
-         "s3_instructionReference 'combined/../../../etc/movie.gif' resolves outside the raw root"),
+        (
+            1,
+            "risk",
+            "path_escape",
+            "s3_instructionReference 'combined/../../../etc/movie.gif' resolves outside the raw root",
+        ),
+        (
+            1,
+            "suggestion",
+            "path_escape",
+            "s3_instructionReference 'combined/../../../etc/movie.gif' resolves outside the raw root",
+        ),
         (2, "suggestion", "no_answer", "Suggestions (to the ego car) is '   '"),
         (3, "risk", "bad_record", "record is a str, not an object"),
         (3, "suggestion", "bad_record", "record is a str, not an object"),
@@ -132,8 +158,11 @@ def _gif_frame_count(path: Path) -> int:
 
 
 def test_build_layout_and_accounting(drama_corpus: Path, drama_raw: Path) -> None:
-    assert sorted(p.relative_to(drama_corpus).as_posix()
-                  for p in drama_corpus.rglob("*.parquet") if "_work" not in p.parts) == [
+    assert sorted(
+        p.relative_to(drama_corpus).as_posix()
+        for p in drama_corpus.rglob("*.parquet")
+        if "_work" not in p.parts
+    ) == [
         "frames/drama/part-00000.parquet",
         "rejects/drama.parquet",
         "samples/drama/train/part-00000.parquet",
@@ -145,13 +174,20 @@ def test_build_layout_and_accounting(drama_corpus: Path, drama_raw: Path) -> Non
     assert c["input"] == 2 * len(records)
     assert c["samples_total"] + c["rejects_total"] + c["skipped_total"] == c["input"]
     assert c["samples"] == {"risk": {"train": 10}, "suggestion": {"train": 9}}
-    assert c["rejects"] == {"bad_record": 2, "corrupt_video": 2, "missing_video": 2,
-                            "no_answer": 3, "path_escape": 2}
+    assert c["rejects"] == {
+        "bad_record": 2,
+        "corrupt_video": 2,
+        "missing_video": 2,
+        "no_answer": 3,
+        "path_escape": 2,
+    }
     # every (record, task) is exactly one sample or one reject
     samples = rows(drama_corpus, "samples", "drama")
     rejects = rows(drama_corpus, "rejects", "drama")
-    seen = sorted([(json.loads(s["meta"])["record"], s["task"]) for s in samples]
-                  + [(r["record"], r["task"]) for r in rejects])
+    seen = sorted(
+        [(json.loads(s["meta"])["record"], s["task"]) for s in samples]
+        + [(r["record"], r["task"]) for r in rejects]
+    )
     assert seen == sorted((i, t) for i in range(len(records)) for t in ("risk", "suggestion"))
     assert [t["id"] for t in m["templates"]] == ["drama.risk", "drama.suggestion"]
 
@@ -187,7 +223,8 @@ def test_build_frames_are_the_uniform_gif_frames(drama_corpus: Path, drama_raw: 
     assert long["frame_times"] == [0.0, 0.5, 1.0, 1.45, 1.95]
     # answers are the release's, only trimmed
     assert by_id["drama/2020-0228-102841/035738/risk"]["answer"] == (
-        "The white van in front is braking at the intersection.")
+        "The white van in front is braking at the intersection."
+    )
     # frames are stored once per clip although two samples use them
     assert len(frames) == len({f for s in samples for f in s["frame_ids"]})
 

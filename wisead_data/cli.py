@@ -61,27 +61,45 @@ def build(
     source: Annotated[str, typer.Argument(help="Source name (see `wisead-data sources`).")],
     raw: RawOpt,
     out: OutOpt,
-    split: Annotated[list[str] | None, typer.Option(help="Build only this split (repeatable).")]
-    = None,
+    split: Annotated[
+        list[str] | None, typer.Option(help="Build only this split (repeatable).")
+    ] = None,
     limit: Annotated[int | None, typer.Option(help="Build only the first N clips.")] = None,
     workers: WorkersOpt = 1,
-    shard_size: Annotated[str, typer.Option(help="Target output bytes per shard task.")]
-    = "256MB",
+    shard_size: Annotated[str, typer.Option(help="Target output bytes per shard task.")] = "256MB",
     jpeg_quality: Annotated[int, typer.Option(help="JPEG quality of encoded frames.")] = 95,
-    max_side: Annotated[int | None, typer.Option(help="Downscale frames to this longer side.")]
-    = None,
-    resume: Annotated[bool, typer.Option(
-        "--resume/--overwrite", help="Resume from completion markers, or start clean.")] = True,
-    stride: Annotated[int | None, typer.Option(
-        help="carla: frames between sample positions.", rich_help_panel="Source options")] = None,
-    val_weathers: Annotated[str | None, typer.Option(
-        help="carla: comma-separated weather ids of the val split (default 12,13,20).",
-        rich_help_panel="Source options")] = None,
-    drop_no_risk: Annotated[bool, typer.Option(
-        help="drama: skip records with Risk == No.", rich_help_panel="Source options")] = False,
-    cut_suggestion: Annotated[bool, typer.Option(
-        help="drama: cut suggestions at the first '('.", rich_help_panel="Source options")]
-    = False,
+    max_side: Annotated[
+        int | None, typer.Option(help="Downscale frames to this longer side.")
+    ] = None,
+    resume: Annotated[
+        bool,
+        typer.Option(
+            "--resume/--overwrite", help="Resume from completion markers, or start clean."
+        ),
+    ] = True,
+    stride: Annotated[
+        int | None,
+        typer.Option(
+            help="carla: frames between sample positions.", rich_help_panel="Source options"
+        ),
+    ] = None,
+    val_weathers: Annotated[
+        str | None,
+        typer.Option(
+            help="carla: comma-separated weather ids of the val split (default 12,13,20).",
+            rich_help_panel="Source options",
+        ),
+    ] = None,
+    drop_no_risk: Annotated[
+        bool,
+        typer.Option(help="drama: skip records with Risk == No.", rich_help_panel="Source options"),
+    ] = False,
+    cut_suggestion: Annotated[
+        bool,
+        typer.Option(
+            help="drama: cut suggestions at the first '('.", rich_help_panel="Source options"
+        ),
+    ] = False,
     quiet: QuietOpt = False,
 ) -> None:
     """Build one source into the corpus: scan, plan, execute, finalize (resumable)."""
@@ -98,9 +116,18 @@ def build(
         }
         with progress_bar(not quiet) as progress:
             result = run_build(
-                source, raw, out, workers=workers, overwrite=not resume, limit=limit,
-                splits=split, shard_size=parse_size(shard_size), jpeg_quality=jpeg_quality,
-                max_side=max_side, options=options, progress=progress,
+                source,
+                raw,
+                out,
+                workers=workers,
+                overwrite=not resume,
+                limit=limit,
+                splits=split,
+                shard_size=parse_size(shard_size),
+                jpeg_quality=jpeg_quality,
+                max_side=max_side,
+                options=options,
+                progress=progress,
             )
         for line in build_summary(result):
             typer.echo(line)
@@ -115,8 +142,8 @@ def demo(
     quiet: QuietOpt = False,
 ) -> None:
     """Build the whole corpus from small synthetic raw releases in the real layouts."""
-    from .synthetic.demo import run_demo
     from .report import progress_bar
+    from .synthetic.demo import run_demo
 
     with user_errors():
         with progress_bar(not quiet) as progress:

@@ -26,13 +26,24 @@ def progress_bar(enabled: bool) -> Iterator[Progress | None]:
     if not enabled or not sys.stderr.isatty():
         yield None
         return
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
-    from rich.progress import TimeElapsedColumn, TimeRemainingColumn
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
     bar = Progress(
-        TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-        TextColumn("clips"), TimeElapsedColumn(), TimeRemainingColumn(),
-        console=console(stderr=True), transient=True,
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("clips"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=console(stderr=True),
+        transient=True,
     )
     tasks: dict[str, Any] = {}
 
@@ -50,9 +61,13 @@ def build_summary(result: BuildResult) -> list[str]:
     m = result.manifest
     c = m.counts
     lines = []
-    state = "up to date (nothing to do)" if result.up_to_date else (
-        f"built {result.shards_run} shard task(s)"
-        + (f", reused {result.shards_reused}" if result.shards_reused else "")
+    state = (
+        "up to date (nothing to do)"
+        if result.up_to_date
+        else (
+            f"built {result.shards_run} shard task(s)"
+            + (f", reused {result.shards_reused}" if result.shards_reused else "")
+        )
     )
     lines.append(f"{m.source}: {state}")
     lines.append(f"  input records {c.records}, candidate samples {c.input}")
@@ -65,6 +80,8 @@ def build_summary(result: BuildResult) -> list[str]:
         lines.append(f"  rejected {reason:<19} {n:>9,}")
     for reason, n in c.skipped.items():
         lines.append(f"  skipped  {reason:<19} {n:>9,}")
+    for note in m.notes:
+        lines.append(f"  note: {note}")
     if not result.up_to_date:
         secs = max(result.seconds, 1e-9)
         lines.append(

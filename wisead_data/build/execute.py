@@ -65,7 +65,11 @@ def _frame_row(
 
 
 def _sample_row(
-    ctx: ExecContext, clip_id: str, s: SampleSpec, indices: list[int], times: list[float | None],
+    ctx: ExecContext,
+    clip_id: str,
+    s: SampleSpec,
+    indices: list[int],
+    times: list[float | None],
     extra_meta: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     meta = dict(s.meta, **(extra_meta or {}))
@@ -163,9 +167,7 @@ def run_video_clip(clip: ClipTask, ctx: ExecContext) -> ClipOutput:
         out.frames.append(_frame_row(ctx, clip.clip_id, i, decoded.times[i], enc))
     for s, indices in picks:
         times = [decoded.times[i] for i in indices]
-        out.samples.append(
-            _sample_row(ctx, clip.clip_id, s, indices, times, {"decoded_frames": n})
-        )
+        out.samples.append(_sample_row(ctx, clip.clip_id, s, indices, times, {"decoded_frames": n}))
     return out
 
 
@@ -176,9 +178,15 @@ def run_clip(clip: ClipTask, ctx: ExecContext) -> ClipOutput:
 def reject_rows(source: str, rejects: list[Reject]) -> pa.Table:
     rows = [
         {
-            "source": source, "task": r.task, "split": r.split, "clip_id": r.clip_id,
-            "record": r.record, "input": r.input, "sample_id": r.sample_id,
-            "reason": r.reason, "detail": r.detail,
+            "source": source,
+            "task": r.task,
+            "split": r.split,
+            "clip_id": r.clip_id,
+            "record": r.record,
+            "input": r.input,
+            "sample_id": r.sample_id,
+            "reason": r.reason,
+            "detail": r.detail,
         }
         for r in rejects
     ]
@@ -215,8 +223,9 @@ def run_shard(shard: ShardTask, ctx: ExecContext) -> dict[str, Any]:
         rows = samples[split]
         counts.update((r["task"], split) for r in rows)
         rel = f"samples/{ctx.source}/{split}/{shard.name}.parquet"
-        files.append(write_table(ctx.out, rel, pa.Table.from_pylist(rows, schema=SAMPLES),
-                                 "samples", split))
+        files.append(
+            write_table(ctx.out, rel, pa.Table.from_pylist(rows, schema=SAMPLES), "samples", split)
+        )
     reject_file = None
     if rejects:
         rel = f"_work/{ctx.source}/rejects/{shard.name}.parquet"

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 from collections import Counter
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -44,6 +44,7 @@ class Manifest:
     templates: list[dict[str, Any]]
     counts: Counts
     shards: list[dict[str, Any]]
+    notes: list[str] = field(default_factory=list)
     wisead_data_version: str = __version__
     format_version: int = FORMAT_VERSION
 
@@ -88,8 +89,13 @@ def merge_rejects(out: Path, source: str, parts: list[Path]) -> ShardFile:
     tables = [pq.read_table(p, schema=REJECTS) for p in parts if p.exists()]
     table = pa.concat_tables(tables) if tables else REJECTS.empty_table()
     table = table.sort_by(
-        [("input", "ascending"), ("record", "ascending"), ("task", "ascending"),
-         ("sample_id", "ascending"), ("reason", "ascending")]
+        [
+            ("input", "ascending"),
+            ("record", "ascending"),
+            ("task", "ascending"),
+            ("sample_id", "ascending"),
+            ("reason", "ascending"),
+        ]
     )
     return write_table(out, f"rejects/{source}.parquet", table, "rejects")
 
@@ -99,8 +105,11 @@ def now_utc() -> str:
 
 
 def build_counts(
-    records: int, candidates: int, markers: list[dict[str, Any]],
-    scan_rejects: Counter[str], skipped: Counter[str],
+    records: int,
+    candidates: int,
+    markers: list[dict[str, Any]],
+    scan_rejects: Counter[str],
+    skipped: Counter[str],
 ) -> Counts:
     samples: dict[str, dict[str, int]] = {}
     rejects: Counter[str] = Counter(scan_rejects)
@@ -124,5 +133,3 @@ def build_counts(
         skipped=dict(sorted((k, v) for k, v in skipped.items() if v)),
         skipped_total=sum(skipped.values()),
     )
-
-

@@ -77,8 +77,12 @@ def _remove_temp_files(out: Path, source: str) -> None:
 def _has_output(out: Path, source: str) -> bool:
     return any(
         p.exists()
-        for p in (out / "samples" / source, out / "frames" / source,
-                  out / "manifests" / f"{source}.json", out / "rejects" / f"{source}.parquet")
+        for p in (
+            out / "samples" / source,
+            out / "frames" / source,
+            out / "manifests" / f"{source}.json",
+            out / "rejects" / f"{source}.parquet",
+        )
     )
 
 
@@ -144,7 +148,10 @@ def _select_splits(scans: list[ClipScan], splits: tuple[str, ...] | None) -> Non
 
 
 def scan_source(
-    src: Source, raw: Path, options: SourceOptions, limit: int | None,
+    src: Source,
+    raw: Path,
+    options: SourceOptions,
+    limit: int | None,
     splits: tuple[str, ...] | None,
 ) -> list[ClipScan]:
     if not raw.is_dir():
@@ -192,8 +199,13 @@ def build(
         )
     opts = make_options(src, options)
     config = BuildConfig(
-        source=source, shard_size=shard_size, jpeg_quality=jpeg_quality, max_side=max_side,
-        limit=limit, splits=tuple(sorted(splits)) if splits else None, options=opts.to_dict(),
+        source=source,
+        shard_size=shard_size,
+        jpeg_quality=jpeg_quality,
+        max_side=max_side,
+        limit=limit,
+        splits=tuple(sorted(splits)) if splits else None,
+        options=opts.to_dict(),
     )
     raw, out = Path(raw).resolve(), Path(out).resolve()
     work = out / "_work" / source
@@ -221,14 +233,26 @@ def build(
     scan_rejects = [r for s in scans for r in s.rejects]
     if not resuming:
         work.mkdir(parents=True, exist_ok=True)
-        write_table(out, f"_work/{source}/scan-rejects.parquet",
-                    reject_rows(source, scan_rejects), "rejects")
+        write_table(
+            out,
+            f"_work/{source}/scan-rejects.parquet",
+            reject_rows(source, scan_rejects),
+            "rejects",
+        )
         plan = {
-            "source": source, "config": config.hashed(), "config_hash": config.hash,
-            "plan_hash": phash, "shards": len(shards),
+            "source": source,
+            "config": config.hashed(),
+            "config_hash": config.hash,
+            "plan_hash": phash,
+            "shards": len(shards),
             "shard_tasks": [
-                {"name": s.name, "clips": len(s.clips), "est_bytes": s.est_bytes,
-                 "first_clip": s.clips[0].clip_id, "last_clip": s.clips[-1].clip_id}
+                {
+                    "name": s.name,
+                    "clips": len(s.clips),
+                    "est_bytes": s.est_bytes,
+                    "first_clip": s.clips[0].clip_id,
+                    "last_clip": s.clips[-1].clip_id,
+                }
                 for s in shards
             ],
         }
@@ -264,7 +288,11 @@ def build(
 
 
 def finalize(
-    out: Path, src: Source, config: BuildConfig, phash: str, scans: list[ClipScan],
+    out: Path,
+    src: Source,
+    config: BuildConfig,
+    phash: str,
+    scans: list[ClipScan],
     markers: list[dict[str, Any]],
 ) -> Manifest:
     """Merge the shard markers into the manifest, written last and atomically."""
@@ -291,8 +319,15 @@ def finalize(
     if pq.read_metadata(out / rejects_file.path).num_rows != counts.rejects_total:
         raise RuntimeError("reject rows and reject counts differ (a pipeline bug)")
     manifest = Manifest(
-        source=source, created_at=now_utc(), config=config.hashed(), config_hash=config.hash,
-        plan_hash=phash, templates=templates, counts=counts, shards=shard_files,
+        source=source,
+        created_at=now_utc(),
+        config=config.hashed(),
+        config_hash=config.hash,
+        plan_hash=phash,
+        templates=templates,
+        counts=counts,
+        shards=shard_files,
+        notes=src.notes(),
     )
     manifest.write(out / "manifests" / f"{source}.json")
     return manifest

@@ -108,7 +108,11 @@ class ParquetSink:
         self._file.close()
         os.replace(self.tmp, self.final)
         return ShardFile(
-            self.relpath, self.table, self.split, self.rows, self._file.size,
+            self.relpath,
+            self.table,
+            self.split,
+            self.rows,
+            self._file.size,
             self._file.sha256.hexdigest(),
         )
 

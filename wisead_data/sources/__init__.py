@@ -9,6 +9,7 @@ from .base import Source
 
 # (name, module, class): imported on first use, so `wisead-data --help` stays light.
 _SOURCES: list[tuple[str, str, str]] = [
+    ("lingoqa", "wisead_data.sources.lingoqa", "LingoQASource"),
     ("drama", "wisead_data.sources.drama", "DramaSource"),
 ]
 
@@ -21,9 +22,7 @@ def get_source(name: str) -> Source:
     for known, module, cls in _SOURCES:
         if known == name:
             return getattr(importlib.import_module(module), cls)()  # type: ignore[no-any-return]
-    raise UsageError(
-        f"unknown source {name!r}; expected one of: {', '.join(source_names())}"
-    )
+    raise UsageError(f"unknown source {name!r}; expected one of: {', '.join(source_names())}")
 
 
 def all_sources() -> list[Source]:

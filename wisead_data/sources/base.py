@@ -129,6 +129,11 @@ class Source:
         """Yield one ClipScan per clip (any order; the planner sorts by clip id)."""
         raise NotImplementedError
 
+    def notes(self) -> list[str]:
+        """What a user should know about the last scan (e.g. an absent subset). The pipeline
+        records them in the manifest and the CLI prints them."""
+        return []
+
 
 def resolve_inside(raw: Path, relative: str) -> str | None:
     """`relative` normalised to a posix path inside `raw`, or None when it escapes the root.

@@ -88,8 +88,8 @@ def clip_paths(raw: Path, record: dict[str, Any]) -> tuple[str, str, str]:
         gif_path = str(PurePosixPath(key_path).parent / "movie.gif")
     folder = PurePosixPath(gif_path).parent
     parts = folder.parts
-    clip_id = "/".join(parts[1:]) if parts and parts[0] == "combined" and len(parts) > 1 else str(
-        folder
+    clip_id = (
+        "/".join(parts[1:]) if parts and parts[0] == "combined" and len(parts) > 1 else str(folder)
     )
     return clip_id, gif_path, key_path
 
@@ -138,12 +138,19 @@ class DramaSource(Source):
         yield from clips.values()
 
     def _scan_record(
-        self, raw: Path, pos: int, record: Any, options: DramaOptions,
-        templates: dict[str, Any], clips: dict[str, ClipScan], ids: Counter[str],
+        self,
+        raw: Path,
+        pos: int,
+        record: Any,
+        options: DramaOptions,
+        templates: dict[str, Any],
+        clips: dict[str, ClipScan],
+        ids: Counter[str],
     ) -> None:
         try:
             if not isinstance(record, dict):
-                raise _BadRecord("bad_record", f"record is a {type(record).__name__}, not an object")
+                kind = type(record).__name__
+                raise _BadRecord("bad_record", f"record is a {kind}, not an object")
             missing = [k for k in REQUIRED if k not in record]
             if missing:
                 raise _BadRecord("bad_record", f"missing keys: {', '.join(missing)}")
@@ -191,9 +198,16 @@ class DramaSource(Source):
                 continue
             scan.task.samples.append(
                 SampleSpec(
-                    id=sample_id, task=task, split="train", question=templates[task].question,
-                    answer=answer, references=[answer], template=templates[task].ref,
-                    meta=meta, record=pos, input=ANNOTATIONS,
+                    id=sample_id,
+                    task=task,
+                    split="train",
+                    question=templates[task].question,
+                    answer=answer,
+                    references=[answer],
+                    template=templates[task].ref,
+                    meta=meta,
+                    record=pos,
+                    input=ANNOTATIONS,
                 )
             )
         scan.task.est_bytes = EST_BYTES_PER_CLIP

@@ -14,8 +14,9 @@ def run_demo(out: Path, *, workers: int = 1, progress: Progress | None = None) -
     """Generate each raw release under `out/_raw/<source>`, build it into `out`, and return
     the summary lines (one row per source)."""
     out = Path(out)
-    lines = [f"{'source':<9} {'samples':>8} {'frames':>7} {'rejects':>8} {'skipped':>8} "
-             f"{'seconds':>8}"]
+    lines = [
+        f"{'source':<9} {'samples':>8} {'frames':>7} {'rejects':>8} {'skipped':>8} {'seconds':>8}"
+    ]
     started = time.monotonic()
     for source in generator_names():
         raw = out / "_raw" / source
@@ -23,9 +24,13 @@ def run_demo(out: Path, *, workers: int = 1, progress: Progress | None = None) -
         generator(source)(raw, seed=0)
         result = build(source, raw, out, workers=workers, overwrite=True, progress=progress)
         c = result.manifest.counts
-        lines.append(f"{source:<9} {c.samples_total:>8} {c.frames:>7} {c.rejects_total:>8} "
-                     f"{c.skipped_total:>8} {result.seconds:>8.1f}")
+        lines.append(
+            f"{source:<9} {c.samples_total:>8} {c.frames:>7} {c.rejects_total:>8} "
+            f"{c.skipped_total:>8} {result.seconds:>8.1f}"
+        )
     lines.append(f"corpus at {out} ({time.monotonic() - started:.1f} s); try:")
-    lines.append(f"  duckdb -c \"SELECT source, task, split, count(*) FROM "
-                 f"read_parquet('{out}/samples/*/*/*.parquet') GROUP BY ALL\"")
+    lines.append(
+        f'  duckdb -c "SELECT source, task, split, count(*) FROM '
+        f"read_parquet('{out}/samples/*/*/*.parquet') GROUP BY ALL\""
+    )
     return lines

@@ -44,7 +44,11 @@ def write_gif(path: Path, n_frames: int, disposal: int = 1, duration: int = 100)
     images = [Image.fromarray(encode_frame(i, w, h)) for i in range(n_frames)]
     path.parent.mkdir(parents=True, exist_ok=True)
     images[0].save(
-        path, save_all=True, append_images=images[1:], duration=duration, loop=0,
+        path,
+        save_all=True,
+        append_images=images[1:],
+        duration=duration,
+        loop=0,
         disposal=disposal,
     )
 
@@ -59,8 +63,16 @@ def _clip_files(root: Path, folder: str, frame: str, n_frames: int | None, **gif
         write_gif(d / "movie.gif", n_frames, **gif)
 
 
-def _record(folder: str, frame: str, *, caption: str, suggestion: str, risk: str = "Yes",
-            geometry: Any = None, clip_ref: str | None = None) -> dict[str, Any]:
+def _record(
+    folder: str,
+    frame: str,
+    *,
+    caption: str,
+    suggestion: str,
+    risk: str = "Yes",
+    geometry: Any = None,
+    clip_ref: str | None = None,
+) -> dict[str, Any]:
     base = f"{URL}combined/{folder}/"
     return {
         "s3_fileUrl": f"{base}frame_{frame}.png",
@@ -70,7 +82,8 @@ def _record(folder: str, frame: str, *, caption: str, suggestion: str, risk: str
         "Intention of Ego-vehicle": "go straight",
         "Suggestions (to the ego car)": suggestion,
         "geometry": [["612", "301"], ["668", "301"], ["668", "452"], ["612", "452"]]
-        if geometry is None else geometry,
+        if geometry is None
+        else geometry,
     }
 
 
@@ -88,14 +101,26 @@ def make_release(root: Path, *, seed: int = 0, extra_clips: int = 4) -> None:
         return rec
 
     clip("titan/clip_305_000786", "000786", 12, caption=CAPTIONS[0], suggestion="Slow down")
-    clip("2020-0228-102841/035738", "035738", 7, caption="  " + CAPTIONS[1] + " \n",
-         suggestion=SUGGESTIONS[2], geometry=[[10, 20], [30, 20], [30, 40], [10, 40]])
-    clip("2020-0228-102841/035912", "035912", 9, risk="No", caption="N/A", suggestion="N/A",
-         geometry=[])
+    clip(
+        "2020-0228-102841/035738",
+        "035738",
+        7,
+        caption="  " + CAPTIONS[1] + " \n",
+        suggestion=SUGGESTIONS[2],
+        geometry=[[10, 20], [30, 20], [30, 40], [10, 40]],
+    )
+    clip(
+        "2020-0228-102841/035912",
+        "035912",
+        9,
+        risk="No",
+        caption="N/A",
+        suggestion="N/A",
+        geometry=[],
+    )
     clip("titan/clip_650_000342", "000342", 20, caption=CAPTIONS[2], suggestion="N/A")
     clip("2020-0301-090000/000120", "000120", None, caption=CAPTIONS[3], suggestion="Yield")
-    rec = clip("2020-0301-090000/000480", "000480", None, caption=CAPTIONS[0],
-               suggestion="(must) Stop")
+    clip("2020-0301-090000/000480", "000480", None, caption=CAPTIONS[0], suggestion="(must) Stop")
     (root / "combined/2020-0301-090000/000480/movie.gif").write_bytes(b"GIF89a not really")
     escape = _record("2020-0301-090000/000999", "000999", caption=CAPTIONS[1], suggestion="Yield")
     escape["s3_instructionReference"] = f"{URL}combined/../../outside/movie.gif"
@@ -104,14 +129,32 @@ def make_release(root: Path, *, seed: int = 0, extra_clips: int = 4) -> None:
     del bad["Caption"]
     records.append(bad)
     # a non-GIF clip reference: the build falls back to movie.gif beside the key frame
-    clip("titan/clip_77_000100", "000100", 3, caption=CAPTIONS[3], suggestion="Start moving",
-         clip_ref=f"{URL}combined/titan/clip_77_000100/movie.mp4")
+    clip(
+        "titan/clip_77_000100",
+        "000100",
+        3,
+        caption=CAPTIONS[3],
+        suggestion="Start moving",
+        clip_ref=f"{URL}combined/titan/clip_77_000100/movie.mp4",
+    )
     clip("2020-0302-120000/001000", "001000", 1, caption=CAPTIONS[2], suggestion="Accelerate")
-    clip("2020-0302-120000/002000", "002000", 40, disposal=2, duration=50, caption=CAPTIONS[1],
-         suggestion=SUGGESTIONS[1])
+    clip(
+        "2020-0302-120000/002000",
+        "002000",
+        40,
+        disposal=2,
+        duration=50,
+        caption=CAPTIONS[1],
+        suggestion=SUGGESTIONS[1],
+    )
     for i in range(extra_clips):
         frame = f"{3000 + i:06d}"
-        clip(f"2020-0303-100000/{frame}", frame, rng.randint(5, 30),
-             caption=rng.choice(CAPTIONS), suggestion=rng.choice(SUGGESTIONS),
-             risk=rng.choice(["Yes", "No"]))
+        clip(
+            f"2020-0303-100000/{frame}",
+            frame,
+            rng.randint(5, 30),
+            caption=rng.choice(CAPTIONS),
+            suggestion=rng.choice(SUGGESTIONS),
+            risk=rng.choice(["Yes", "No"]),
+        )
     (root / "integrated_output_v2.json").write_text(json.dumps(records, indent=1))

@@ -1,0 +1,145 @@
+"""The CLI: exact output lines, one-line errors with exit codes, never a traceback."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from typer.testing import CliRunner
+
+from wisead_data.cli import app
+
+runner = CliRunner()
+
+
+def _run(*args: str) -> tuple[int, str, str]:
+    result = runner.invoke(app, list(args))
+    return result.exit_code, result.stdout, result.stderr
+
+
+def test_sources_lists_every_source_with_tasks_templates_and_layout() -> None:
+    code, out, _ = _run("sources")
+    assert code == 0
+    assert "drama\n  tasks:     risk, suggestion\n  splits:    train\n" in out
+    assert "  templates: drama.risk@1, drama.suggestion@1\n" in out
+    assert "combined/titan/clip_<n>_<frame>/{frame_<frame>.png, movie.gif}" in out
+    assert "lingoqa\n  tasks:     action, scenery, eval\n" in out
+
+
+def test_build_prints_the_summary(drama_raw: Path, tmp_path: Path) -> None:
+    code, out, err = _run("build", "drama", "--raw", str(drama_raw), "--out", str(tmp_path))
+    assert code == 0, err
+    lines = out.splitlines()
+    assert lines[0] == "drama: built 1 shard task(s)"
+    assert lines[1:5] == [
+        "  input records 15, candidate samples 30",
+        "  samples  risk         train         10",
+        "  samples  suggestion   train          9",
+        "  samples  total                      19",
+    ]
+    assert lines[5].startswith("  frames                          44  (")
+    assert lines[6:11] == [
+        "  rejected bad_record                  2",
+        "  rejected corrupt_video               2",
+        "  rejected missing_video               2",
+        "  rejected no_answer                   3",
+        "  rejected path_escape                 2",
+    ]
+    assert lines[11].startswith("  time ") and "samples/s" in lines[11]
+    code, out, _ = _run("build", "drama", "--raw", str(drama_raw), "--out", str(tmp_path))
+    assert code == 0 and out.splitlines()[0] == "drama: up to date (nothing to do)"
+
+
+def test_unknown_source_is_a_usage_error(tmp_path: Path) -> None:
+    code, out, err = _run("build", "nosuch", "--raw", str(tmp_path), "--out", str(tmp_path))
+    assert code == 2
+    assert err == "Error: unknown source 'nosuch'; expected one of: lingoqa, drama\n"
+
+
+def test_missing_raw_folder_is_one_line(tmp_path: Path) -> None:
+    raw = tmp_path / "nope"
+    code, _, err = _run("build", "drama", "--raw", str(raw), "--out", str(tmp_path / "c"))
+    assert code == 1
+    assert err == (
+        f"Error: {raw}: raw drama release not found; expected a folder laid out as: DRAMA: "
+        "integrated_output_v2.json + combined/<YYYY-MMDD-HHMMSS>/<frameid>/movie.gif and "
+        "combined/titan/clip_<n>_<frameid>/movie.gif\n"
+    )
+
+
+def test_option_of_another_source_is_refused(drama_raw: Path, tmp_path: Path) -> None:
+    code, _, err = _run(
+        "build", "drama", "--raw", str(drama_raw), "--out", str(tmp_path), "--stride", "5"
+    )
+    assert code == 2
+    assert err == (
+        "Error: --stride does not apply to source 'drama' (its options: "
+        "--drop-no-risk, --cut-suggestion)\n"
+    )
+
+
+def test_bad_shard_size_and_split(drama_raw: Path, tmp_path: Path) -> None:
+    base = ["build", "drama", "--raw", str(drama_raw), "--out", str(tmp_path)]
+    code, _, err = _run(*base, "--shard-size", "big")
+    assert (code, err) == (
+        2,
+        "Error: --shard-size 'big' is not a size; expected e.g. 256MB, 1GB or 500000000\n",
+    )
+    code, _, err = _run(*base, "--split", "val")
+    assert (code, err) == (2, "Error: --split val: drama has splits train\n")
+
+
+def test_corrupt_annotations_error_names_the_file(tmp_path: Path) -> None:
+    (tmp_path / "integrated_output_v2.json").write_text("[{")
+    code, _, err = _run("build", "drama", "--raw", str(tmp_path), "--out", str(tmp_path / "c"))
+    assert code == 1
+    assert err.startswith(f"Error: {tmp_path / 'integrated_output_v2.json'}: unreadable JSON (")
+    assert err.endswith("expected the release's list of records\n")
+    assert "Traceback" not in err and err.count("\n") == 1
+
+
+def test_resume_refusal_through_the_cli(drama_raw: Path, tmp_path: Path) -> None:
+    base = ["build", "drama", "--raw", str(drama_raw), "--out", str(tmp_path)]
+    assert _run(*base)[0] == 0
+    code, _, err = _run(*base, "--jpeg-quality", "70")
+    assert code == 1
+    assert err == (
+        "Error: the corpus already holds a drama build with another config (jpeg_quality 95 -> "
+        "70); rerun with --overwrite to rebuild it, or repeat the earlier options to resume\n"
+    )
+    code, out, _ = _run(*base, "--jpeg-quality", "70", "--overwrite")
+    assert code == 0 and out.startswith("drama: built 1 shard task(s)\n")
+    m = json.loads((tmp_path / "manifests" / "drama.json").read_text())
+    assert m["config"]["jpeg_quality"] == 70
+
+
+def test_demo_builds_every_source(tmp_path: Path) -> None:
+    code, out, err = _run("demo", "--out", str(tmp_path / "demo"), "-q")
+    assert code == 0, err
+    lines = out.splitlines()
+    assert lines[0].split() == ["source", "samples", "frames", "rejects", "skipped", "seconds"]
+    built = {
+        line.split()[0]: line.split()[1:5]
+        for line in lines[1:]
+        if line[:1].isalpha() and not line.startswith("corpus")
+    }
+    assert built["drama"] == ["19", "44", "11", "0"]
+    assert set(built) >= {"drama", "lingoqa"}
+    for source in built:
+        assert (tmp_path / "demo" / "manifests" / f"{source}.json").is_file()
+
+
+def test_help_imports_no_heavy_library() -> None:
+    code = (
+        "import sys\n"
+        "from typer.testing import CliRunner\n"
+        "from wisead_data.cli import app\n"
+        "assert CliRunner().invoke(app, ['--help']).exit_code == 0\n"
+        "assert CliRunner().invoke(app, ['build', '--help']).exit_code == 0\n"
+        "heavy = ['duckdb', 'datasets', 'torch', 'ray', 'pyarrow', 'cv2', 'pandas']\n"
+        "print(sorted(m for m in heavy if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout == "[]\n"

@@ -1,0 +1,138 @@
+"""Resumability and determinism: kill mid-way and rerun; worker counts; changed configs."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import manifest, rows
+from wisead_data.build.pipeline import build
+from wisead_data.errors import ResumeError
+from wisead_data.synthetic.drama import make_release
+
+
+@pytest.fixture(scope="module")
+def big_raw(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("drama-big") / "raw"
+    make_release(root, seed=1, extra_clips=24)
+    return root
+
+
+def _content(corpus: Path, source: str = "drama") -> dict[str, object]:
+    """Everything a user reads from a build, minus the creation time."""
+    m = manifest(corpus, source)
+    return {
+        "samples": sorted(rows(corpus, "samples", source), key=lambda r: r["id"]),
+        "frames": sorted(rows(corpus, "frames", source), key=lambda r: r["frame_id"]),
+        "rejects": rows(corpus, "rejects", source),
+        "shards": m["shards"],
+        "counts": m["counts"],
+        "plan_hash": m["plan_hash"],
+    }
+
+
+def test_one_and_two_workers_give_identical_files(big_raw: Path, tmp_path: Path) -> None:
+    one = build("drama", big_raw, tmp_path / "one", workers=1, shard_size=1)
+    two = build("drama", big_raw, tmp_path / "two", workers=2, shard_size=1)
+    assert len(one.manifest.shards) > 10  # one clip per shard task: many parts
+    assert one.manifest.shards == two.manifest.shards  # same paths, rows, bytes, sha256
+    assert _content(tmp_path / "one") == _content(tmp_path / "two")
+
+
+def test_shard_size_changes_files_not_rows(big_raw: Path, tmp_path: Path) -> None:
+    build("drama", big_raw, tmp_path / "small", shard_size=1)
+    build("drama", big_raw, tmp_path / "large")
+    small, large = _content(tmp_path / "small"), _content(tmp_path / "large")
+    for key in ("samples", "frames", "rejects", "counts"):
+        assert small[key] == large[key]
+
+
+_SLOW_BUILD = (
+    "import sys, time\n"
+    "import wisead_data.build.execute as ex\n"
+    "orig = ex.run_clip\n"
+    "def slow(clip, ctx):\n"
+    "    time.sleep(0.05)\n"
+    "    return orig(clip, ctx)\n"
+    "ex.run_clip = slow\n"
+    "from wisead_data.cli import main\n"
+    "main()\n"
+)
+
+
+def test_killed_build_resumes_to_the_uninterrupted_result(big_raw: Path, tmp_path: Path) -> None:
+    out = tmp_path / "killed"
+    args = ["build", "drama", "--raw", str(big_raw), "--out", str(out), "--shard-size", "1", "-q"]
+    proc = subprocess.Popen([sys.executable, "-c", _SLOW_BUILD, *args])
+    markers = out / "_work" / "drama" / "markers"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        if markers.is_dir() and len(list(markers.glob("*.json"))) >= 3:
+            break
+        time.sleep(0.01)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    plan = json.loads((out / "_work" / "drama" / "plan.json").read_text())
+    done = len(list(markers.glob("*.json")))
+    assert 3 <= done < plan["shards"], "the build was not killed mid-way"
+    assert not (out / "manifests" / "drama.json").exists()  # no manifest: no finished build
+
+    rerun = subprocess.run(
+        [sys.executable, "-m", "wisead_data", *args], capture_output=True, text=True
+    )
+    assert rerun.returncode == 0, rerun.stderr
+    assert f"built {plan['shards'] - done} shard task(s), reused {done}" in rerun.stdout
+    assert not list(out.rglob("*.tmp"))
+    build("drama", big_raw, tmp_path / "whole", shard_size=1)
+    assert _content(out) == _content(tmp_path / "whole")
+
+
+def test_rerun_is_up_to_date_and_lost_marker_reruns_one_shard(
+    big_raw: Path, tmp_path: Path
+) -> None:
+    first = build("drama", big_raw, tmp_path, shard_size=1)
+    again = build("drama", big_raw, tmp_path, shard_size=1)
+    assert again.up_to_date and again.shards_run == 0
+    (tmp_path / "manifests" / "drama.json").unlink()
+    (tmp_path / "_work" / "drama" / "markers" / "part-00002.json").unlink()
+    third = build("drama", big_raw, tmp_path, shard_size=1)
+    n_shards = json.loads((tmp_path / "_work" / "drama" / "plan.json").read_text())["shards"]
+    assert (third.shards_run, third.shards_reused) == (1, n_shards - 1)
+    assert third.manifest.shards == first.manifest.shards
+
+
+def test_changed_config_is_refused_with_the_difference(drama_raw: Path, tmp_path: Path) -> None:
+    build("drama", drama_raw, tmp_path)
+    with pytest.raises(ResumeError) as err:
+        build("drama", drama_raw, tmp_path, jpeg_quality=80, options={"drop_no_risk": True})
+    assert str(err.value) == (
+        "the corpus already holds a drama build with another config (jpeg_quality 95 -> 80; "
+        "options.drop_no_risk false -> true); rerun with --overwrite to rebuild it, or repeat "
+        "the earlier options to resume"
+    )
+    rebuilt = build("drama", drama_raw, tmp_path, jpeg_quality=80, overwrite=True)
+    assert rebuilt.manifest.config["jpeg_quality"] == 80
+
+
+def test_changed_release_is_refused(tmp_path: Path) -> None:
+    raw = tmp_path / "raw"
+    make_release(raw, extra_clips=0)
+    build("drama", raw, tmp_path / "corpus")
+    records = json.loads((raw / "integrated_output_v2.json").read_text())
+    records[0]["Caption"] = "An edited caption."
+    (raw / "integrated_output_v2.json").write_text(json.dumps(records))
+    with pytest.raises(ResumeError, match="raw drama release differs from the one the saved plan"):
+        build("drama", raw, tmp_path / "corpus")
+
+
+def test_foreign_output_without_plan_is_refused(drama_raw: Path, tmp_path: Path) -> None:
+    (tmp_path / "samples" / "drama").mkdir(parents=True)
+    with pytest.raises(ResumeError, match="without a saved plan .* --overwrite"):
+        build("drama", drama_raw, tmp_path)
