@@ -55,7 +55,7 @@ def test_build_prints_the_summary(drama_raw: Path, tmp_path: Path) -> None:
 def test_unknown_source_is_a_usage_error(tmp_path: Path) -> None:
     code, out, err = _run("build", "nosuch", "--raw", str(tmp_path), "--out", str(tmp_path))
     assert code == 2
-    assert err == "Error: unknown source 'nosuch'; expected one of: lingoqa, drama\n"
+    assert err == "Error: unknown source 'nosuch'; expected one of: carla, lingoqa, drama\n"
 
 
 def test_missing_raw_folder_is_one_line(tmp_path: Path) -> None:

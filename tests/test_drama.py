@@ -19,6 +19,7 @@ from wisead_data.sources.drama import DramaOptions, DramaSource
 from wisead_data.synthetic.drama import write_gif
 from wisead_data.synthetic.pixels import decode_jpeg
 
+ESCAPE = "s3_instructionReference 'combined/../../../etc/movie.gif' resolves outside the raw root"
 RISK_Q = "What is the potential risk in the current scenario?"
 SUGGESTION_Q = "What is the suggested next action?"
 URL = "https://s3-us-west-2.amazonaws.com/hrius.scaleapi/data/drama/"
@@ -120,13 +121,13 @@ def test_scan_rejects_each_dirty_record_with_reason_and_detail(tmp_path: Path) -
             1,
             "risk",
             "path_escape",
-            "s3_instructionReference 'combined/../../../etc/movie.gif' resolves outside the raw root",
+            ESCAPE,
         ),
         (
             1,
             "suggestion",
             "path_escape",
-            "s3_instructionReference 'combined/../../../etc/movie.gif' resolves outside the raw root",
+            ESCAPE,
         ),
         (2, "suggestion", "no_answer", "Suggestions (to the ego car) is '   '"),
         (3, "risk", "bad_record", "record is a str, not an object"),

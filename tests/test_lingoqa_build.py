@@ -9,10 +9,9 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
+from wisead_data.build import pipeline
 from wisead_data.synthetic.lingoqa import make_release
 from wisead_data.synthetic.pixels import decode_jpeg
-
-from wisead_data.build import pipeline
 
 
 @pytest.fixture(scope="module")

@@ -9,6 +9,7 @@ from .base import Source
 
 # (name, module, class): imported on first use, so `wisead-data --help` stays light.
 _SOURCES: list[tuple[str, str, str]] = [
+    ("carla", "wisead_data.sources.carla", "CarlaSource"),
     ("lingoqa", "wisead_data.sources.lingoqa", "LingoQASource"),
     ("drama", "wisead_data.sources.drama", "DramaSource"),
 ]

@@ -8,6 +8,7 @@ from pathlib import Path
 
 # source name -> module with make_release(root, *, seed=0)
 _GENERATORS = {
+    "carla": "wisead_data.synthetic.carla",
     "lingoqa": "wisead_data.synthetic.lingoqa",
     "drama": "wisead_data.synthetic.drama",
 }

@@ -1,0 +1,122 @@
+"""CARLA end to end through the build pipeline: rgb_front bytes passed through, rgb_full cropped
+to its front view once, frames stored once per route, counts that add up."""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+
+from wisead_data.sources.carla import CarlaOptions, CarlaSource
+from wisead_data.synthetic.carla import VIEW_H, VIEW_W, make_release, routes
+from wisead_data.synthetic.pixels import decode_jpeg
+
+SEED = 6
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    from wisead_data.build.pipeline import build
+
+    base = tmp_path_factory.mktemp("carla-build")
+    raw, out = base / "raw", base / "corpus"
+    make_release(raw, seed=SEED)
+    build("carla", raw=raw, out=out, workers=1, options={"stride": 10}, quiet=True)
+    return raw, out
+
+
+def _table(folder: Path) -> list[dict]:
+    files = sorted(folder.rglob("part-*.parquet"))
+    assert files, f"no part-*.parquet under {folder}"
+    return [row for f in files for row in pq.read_table(f).to_pylist()]
+
+
+def _specs() -> dict[str, object]:
+    return {r.clip_id: r for r in routes(SEED) if r.in_index}
+
+
+def test_layout_and_counts(built: tuple[Path, Path]) -> None:
+    raw, out = built
+    assert sorted(p.name for p in (out / "samples" / "carla").iterdir()) == ["train", "val"]
+    scans = list(CarlaSource().scan(raw, CarlaOptions()))
+    expected = [s for c in scans if c.task for s in c.task.samples]
+    samples = _table(out / "samples" / "carla")
+    assert sorted(s["id"] for s in samples) == sorted(s.id for s in expected)
+    assert Counter(s["split"] for s in samples) == Counter(s.split for s in expected)
+    assert {s["split"] for s in samples} == {"train", "val"}
+    counts = json.loads((out / "manifests" / "carla.json").read_text())["counts"]
+    grid = sum(len(range(4, r.n_frames, 10)) for r in _specs().values())
+    assert counts["records"] == counts["input"] == grid
+    assert (
+        counts["input"]
+        == counts["samples_total"] + counts["rejects_total"] + counts["skipped_total"]
+    )
+    # seed-independent structure of the synthetic tree (see synthetic/carla.py)
+    assert counts["rejects"] == {"bad_measurements": 1, "missing_frame": 1, "nan_pose": 1}
+    assert counts["skipped"] == {"short_horizon": 8}
+    assert counts["samples_total"] == 11
+    rejects = pq.read_table(out / "rejects" / "carla.parquet").to_pylist()
+    assert Counter(r["reason"] for r in rejects) == counts["rejects"]
+
+
+def test_sample_rows(built: tuple[Path, Path]) -> None:
+    raw, out = built
+    scans = {c.clip_id: c for c in CarlaSource().scan(raw, CarlaOptions())}
+    for row in _table(out / "samples" / "carla"):
+        clip = scans[row["clip_id"]]
+        (spec,) = [s for s in clip.task.samples if s.id == row["id"]]
+        f = spec.record
+        assert row["frame_ids"] == [f"carla/{row['clip_id']}/{i}" for i in range(f - 4, f + 1)]
+        assert row["frame_times"] == pytest.approx([i / 10 for i in range(f - 4, f + 1)])
+        assert (row["question"], row["answer"], row["references"]) == (
+            spec.question,
+            spec.answer,
+            [spec.answer],
+        )
+        assert row["target_point"] == spec.target_point and row["waypoints"] == spec.waypoints
+        assert row["template"] == "carla.planning@1" and row["task"] == "planning"
+        meta = json.loads(row["meta"])
+        assert meta["frame"] == f and meta["route"] == row["clip_id"]
+        assert "nan" not in (row["question"] + row["answer"]).lower()
+        assert "-0.0" not in row["question"] + row["answer"]
+
+
+def test_frames_pass_through_and_crop(built: tuple[Path, Path]) -> None:
+    raw, out = built
+    frames = _table(out / "frames" / "carla")
+    ids = [f["frame_id"] for f in frames]
+    assert len(ids) == len(set(ids))  # each frame stored once per route
+    samples = _table(out / "samples" / "carla")
+    used = {fid for s in samples for fid in s["frame_ids"]}
+    assert used == set(ids)
+    specs = _specs()
+    kinds = Counter()
+    for fr in frames:
+        route = specs[fr["clip_id"]]
+        assert fr["frame_id"] == f"carla/{fr['clip_id']}/{fr['index']}"
+        assert fr["time_s"] == pytest.approx(fr["index"] / 10)
+        data = fr["image"]["bytes"]
+        assert not fr["image"]["path"].startswith("/")
+        if route.images == "rgb_front":
+            source_file = raw / fr["clip_id"] / "rgb_front" / f"{fr['index']:04d}.jpg"
+            assert data == source_file.read_bytes()  # byte for byte
+        else:
+            assert decode_jpeg(data) == (fr["index"], 0)  # the front view, tag 0
+        assert (fr["width"], fr["height"]) == (VIEW_W, VIEW_H)
+        kinds[route.images] += 1
+    assert kinds["rgb_front"] > 0 and kinds["rgb_full"] > 0
+
+
+def test_rejects_rows(built: tuple[Path, Path]) -> None:
+    raw, out = built
+    rows = pq.read_table(out / "rejects" / "carla.parquet").to_pylist()
+    by_reason = {r["reason"]: r for r in rows}
+    assert "rgb_front/0022.jpg" in by_reason["missing_frame"]["detail"]
+    assert "measurements/0009.json" in by_reason["bad_measurements"]["detail"]
+    assert "gps_y" in by_reason["bad_measurements"]["detail"]
+    assert by_reason["nan_pose"]["record"] == 14
+    for r in rows:
+        assert str(raw) not in r["detail"]
