@@ -53,7 +53,7 @@ def sources() -> None:
             typer.echo(f"  templates: {refs}")
             typer.echo("  raw layout:")
             for line in src.layout.splitlines():
-                typer.echo(f"    {line.strip()}")
+                typer.echo(f"    {line.rstrip()}")
 
 
 @app.command()

@@ -38,9 +38,15 @@ CAPTIONS = [
 ]
 
 
-def write_gif(path: Path, n_frames: int, disposal: int = 1, duration: int = 100) -> None:
-    """An animated GIF of `n_frames` frames; frame i encodes the number i."""
-    w, h = GIF_SIZE
+def write_gif(
+    path: Path,
+    n_frames: int,
+    disposal: int = 1,
+    duration: int = 100,
+    size: tuple[int, int] = GIF_SIZE,
+) -> None:
+    """An animated GIF of `n_frames` frames of `size` (w, h); frame i encodes the number i."""
+    w, h = size
     images = [Image.fromarray(encode_frame(i, w, h)) for i in range(n_frames)]
     path.parent.mkdir(parents=True, exist_ok=True)
     images[0].save(
@@ -87,14 +93,17 @@ def _record(
     }
 
 
-def make_release(root: Path, *, seed: int = 0, extra_clips: int = 4) -> None:
-    """Write the release under `root`: 11 fixed clips with dirty cases + `extra_clips` clean."""
+def make_release(
+    root: Path, *, seed: int = 0, extra_clips: int = 4, extra_size: tuple[int, int] = GIF_SIZE
+) -> None:
+    """Write the release under `root`: 11 fixed clips with dirty cases + `extra_clips` clean
+    ones (GIFs of `extra_size`, e.g. the release's 960x540 for benchmarks)."""
     rng = random.Random(seed)
     root.mkdir(parents=True, exist_ok=True)
     records: list[Any] = []
 
     def clip(folder: str, frame: str, n_frames: int | None, **kw: Any) -> dict[str, Any]:
-        gif = {k: kw.pop(k) for k in ("disposal", "duration") if k in kw}
+        gif = {k: kw.pop(k) for k in ("disposal", "duration", "size") if k in kw}
         _clip_files(root, folder, frame, n_frames, **gif)
         rec = _record(folder, frame, **kw)
         records.append(rec)
@@ -153,6 +162,7 @@ def make_release(root: Path, *, seed: int = 0, extra_clips: int = 4) -> None:
             f"2020-0303-100000/{frame}",
             frame,
             rng.randint(5, 30),
+            size=extra_size,
             caption=rng.choice(CAPTIONS),
             suggestion=rng.choice(SUGGESTIONS),
             risk=rng.choice(["Yes", "No"]),
