@@ -255,6 +255,14 @@ def test_manifest_matches_files(drama_corpus: Path) -> None:
         assert len(data) == shard["bytes"]
         assert hashlib.sha256(data).hexdigest() == shard["sha256"]
         assert pq.read_metadata(path).num_rows == shard["rows"]
+        if shard["table"] != "rejects":  # each part names the build and shard task that wrote it
+            meta = json.loads(pq.read_schema(path).metadata[b"wisead_data"])
+            assert meta == {
+                "source": "drama",
+                "shard": "part-00000",
+                "config_hash": m["config_hash"],
+                "plan_hash": m["plan_hash"],
+            }
 
 
 def test_duckdb_reads_the_corpus_directly(drama_corpus: Path) -> None:

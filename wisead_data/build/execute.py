@@ -29,10 +29,21 @@ class ExecContext:
     plan_hash: str
     jpeg_quality: int = 95
     max_side: int | None = None
+    config_hash: str = ""
 
     @property
     def work(self) -> Path:
         return self.out / "_work" / self.source
+
+    def file_metadata(self, shard_name: str) -> dict[str, str]:
+        """Key-value metadata of every part: which build and shard task wrote it."""
+        meta = {
+            "source": self.source,
+            "shard": shard_name,
+            "config_hash": self.config_hash,
+            "plan_hash": self.plan_hash,
+        }
+        return {"wisead_data": json.dumps(meta, sort_keys=True)}
 
     def marker_path(self, shard_name: str) -> Path:
         return self.work / "markers" / f"{shard_name}.json"
@@ -199,7 +210,8 @@ def run_shard(shard: ShardTask, ctx: ExecContext) -> dict[str, Any]:
 
     cv2.setNumThreads(1)
     frames_rel = f"frames/{ctx.source}/{shard.name}.parquet"
-    frames_sink = ParquetSink(ctx.out, frames_rel, FRAMES, "frames", None)
+    file_meta = ctx.file_metadata(shard.name)
+    frames_sink = ParquetSink(ctx.out, frames_rel, FRAMES.with_metadata(file_meta), "frames", None)
     samples: dict[str, list[dict[str, Any]]] = defaultdict(list)
     rejects: list[Reject] = []
     try:
@@ -224,7 +236,13 @@ def run_shard(shard: ShardTask, ctx: ExecContext) -> dict[str, Any]:
         counts.update((r["task"], split) for r in rows)
         rel = f"samples/{ctx.source}/{split}/{shard.name}.parquet"
         files.append(
-            write_table(ctx.out, rel, pa.Table.from_pylist(rows, schema=SAMPLES), "samples", split)
+            write_table(
+                ctx.out,
+                rel,
+                pa.Table.from_pylist(rows, schema=SAMPLES.with_metadata(file_meta)),
+                "samples",
+                split,
+            )
         )
     reject_file = None
     if rejects:

@@ -215,6 +215,8 @@ def build(
     if progress:
         progress("scan", 0, 0)
     scans = scan_source(src, raw, opts, limit, config.splits)
+    if progress:
+        progress("scan", len(scans), len(scans))
     clips = [s.task for s in scans if s.task is not None and s.task.samples]
     shards = cut_shards(clips, shard_size)
     phash = plan_hash(config.hash, shards, clips)
@@ -259,7 +261,7 @@ def build(
         write_json_atomic(work / "plan.json", json.dumps(plan, indent=1))
     _remove_temp_files(out, source)
 
-    ctx = ExecContext(source, raw, out, phash, jpeg_quality, max_side)
+    ctx = ExecContext(source, raw, out, phash, jpeg_quality, max_side, config.hash)
     markers: dict[str, dict[str, Any]] = {}
     pending: list[ShardTask] = []
     for shard in shards:
