@@ -28,9 +28,10 @@ def run_demo(out: Path, *, workers: int = 1, progress: Progress | None = None) -
             f"{source:<9} {c.samples_total:>8} {c.frames:>7} {c.rejects_total:>8} "
             f"{c.skipped_total:>8} {result.seconds:>8.1f}"
         )
-    lines.append(f"corpus at {out} ({time.monotonic() - started:.1f} s); try:")
+    glob = f"{out}/samples/*/*/*.parquet"
+    lines.append(f"corpus at {out} ({time.monotonic() - started:.1f} s); query it with DuckDB:")
     lines.append(
-        f'  duckdb -c "SELECT source, task, split, count(*) FROM '
-        f"read_parquet('{out}/samples/*/*/*.parquet') GROUP BY ALL\""
+        f"  python -c \"import duckdb; duckdb.sql(\\\"SELECT source, task, split, count(*) "
+        f"FROM read_parquet('{glob}') GROUP BY ALL ORDER BY ALL\\\").show()\""
     )
     return lines
