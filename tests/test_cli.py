@@ -63,10 +63,57 @@ def test_missing_raw_folder_is_one_line(tmp_path: Path) -> None:
     code, _, err = _run("build", "drama", "--raw", str(raw), "--out", str(tmp_path / "c"))
     assert code == 1
     assert err == (
-        f"Error: {raw}: raw drama release not found; expected a folder laid out as: DRAMA: "
-        "integrated_output_v2.json + combined/<YYYY-MMDD-HHMMSS>/<frameid>/movie.gif and "
-        "combined/titan/clip_<n>_<frameid>/movie.gif\n"
+        f"Error: {raw}: raw drama release not found (no such folder); point --raw at the "
+        "release root (`wisead-data sources` shows the layout drama expects)\n"
     )
+
+
+def test_overwrite_with_a_mistyped_raw_keeps_the_finished_build(
+    drama_raw: Path, tmp_path: Path
+) -> None:
+    assert _run("build", "drama", "--raw", str(drama_raw), "--out", str(tmp_path))[0] == 0
+    before = (tmp_path / "manifests" / "drama.json").read_text()
+    code, _, err = _run(
+        "build", "drama", "--raw", str(tmp_path / "typo"), "--out", str(tmp_path), "--overwrite"
+    )
+    assert code == 1 and "raw drama release not found" in err
+    assert (tmp_path / "manifests" / "drama.json").read_text() == before
+    assert list((tmp_path / "samples" / "drama" / "train").glob("part-*.parquet"))
+
+
+def test_out_is_a_file_and_bad_max_side(drama_raw: Path, tmp_path: Path) -> None:
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    code, _, err = _run("build", "drama", "--raw", str(drama_raw), "--out", str(afile))
+    assert (code, err) == (
+        2,
+        f"Error: --out {afile}: is a file; expected a corpus folder (or a new path)\n",
+    )
+    code, _, err = _run(
+        "build", "drama", "--raw", str(drama_raw), "--out", str(tmp_path / "c"), "--max-side", "-5"
+    )
+    assert (code, err) == (2, "Error: --max-side -5: expected a positive number of pixels\n")
+
+
+def test_subsets_option_reaches_lingoqa(tmp_path: Path) -> None:
+    from wisead_data.synthetic.lingoqa import make_release
+
+    make_release(tmp_path / "raw")
+    code, out, err = _run(
+        "build",
+        "lingoqa",
+        "--raw",
+        str(tmp_path / "raw"),
+        "--out",
+        str(tmp_path / "c"),
+        "--subsets",
+        "evaluation",
+    )
+    assert code == 0, err
+    assert json.loads((tmp_path / "c" / "manifests" / "lingoqa.json").read_text())["config"][
+        "options"
+    ] == {"subsets": ["evaluation"]}
+    assert "  samples  eval         val" in out and "action" not in out
 
 
 def test_option_of_another_source_is_refused(drama_raw: Path, tmp_path: Path) -> None:

@@ -142,6 +142,20 @@ def test_scan_rejects_each_dirty_record_with_reason_and_detail(tmp_path: Path) -
     assert sum(s.candidates for s in scans) == 10
 
 
+def test_bad_geometry_and_empty_clip_reference_keep_the_samples(tmp_path: Path) -> None:
+    bad_box = _rec("titan/clip_8_000008", "000008", "A car.", "Yield", geometry=[["x", "1"]])
+    no_ref = _rec("titan/clip_9_000009", "000009", "A bus.", "Slow down")
+    no_ref["s3_instructionReference"] = None
+    _write_tree(tmp_path, [bad_box, no_ref], {})
+    scans = _scan(tmp_path)
+    assert [s.rejects for s in scans] == [[], []]
+    meta = scans[0].task.samples[0].meta
+    assert meta["geometry"] is None
+    assert meta["geometry_error"] == "not a list of [x, y] numbers: [['x', '1']]"
+    assert scans[1].task.video.path == "combined/titan/clip_9_000009/movie.gif"
+    assert [s.answer for s in scans[1].task.samples] == ["A bus.", "Slow down"]
+
+
 def test_missing_annotations_is_a_layout_error(tmp_path: Path) -> None:
     with pytest.raises(RawLayoutError, match="integrated_output_v2.json at the raw root"):
         list(DramaSource().scan(tmp_path, DramaOptions()))

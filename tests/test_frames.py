@@ -103,7 +103,20 @@ def test_png_is_encoded_as_jpeg() -> None:
 
 def test_broken_jpeg_raises_frame_error() -> None:
     with pytest.raises(fr.FrameError, match="unreadable JPEG header"):
-        fr.image_file_frame(b"\xff\xd8\xff\x00garbage")
+        fr.image_file_frame(b"\xff\xd8\xff\x00garbage\xff\xd9")
+
+
+def test_empty_and_truncated_files_raise_frame_error() -> None:
+    with pytest.raises(fr.FrameError, match=r"^empty file \(0 bytes\)$"):
+        fr.image_file_frame(b"")
+    data = _jpeg(3)
+    cut = data[: len(data) * 6 // 10]
+    with pytest.raises(fr.FrameError, match=rf"^truncated JPEG \({len(cut)} bytes, no end-of"):
+        fr.image_file_frame(cut)
+    with pytest.raises(fr.FrameError, match="truncated JPEG"):  # also when it would be cropped
+        fr.image_file_frame(cut, crop=(0, 0, 1, 0.5))
+    with pytest.raises(fr.FrameError, match="undecodable image"):
+        fr.image_file_frame(b"\x89PNG not really")
 
 
 @pytest.mark.parametrize("disposal", [1, 2])

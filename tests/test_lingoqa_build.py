@@ -138,6 +138,7 @@ def test_missing_frame_rejects_every_sample_of_its_segment(built: tuple[Path, Pa
 
 def test_duckdb_query(built: tuple[Path, Path]) -> None:
     import duckdb
+
     _, out = built
     glob = str(out / "samples" / "lingoqa" / "*" / "*.parquet")
     rows = duckdb.sql(
@@ -164,3 +165,23 @@ def test_rebuild_is_identical(built: tuple[Path, Path], tmp_path: Path) -> None:
             (r["id"] if "id" in r else r["frame_id"], r.get("sha256")) for r in _table(again / rel)
         )
         assert a == b
+
+
+def test_empty_and_truncated_frames_reject_their_segments(tmp_path: Path) -> None:
+    """A partial unzip leaves 0-byte or cut JPEGs: each rejects its segment, never a crash."""
+    raw, out = tmp_path / "raw", tmp_path / "corpus"
+    make_release(raw, seed=5)
+    segments = sorted(p for p in (raw / "scenery/images/train").iterdir())
+    empty, cut = segments[0] / "1.jpg", segments[1] / "4.jpg"
+    empty.write_bytes(b"")
+    cut.write_bytes(cut.read_bytes()[:300])
+    pipeline.build("lingoqa", raw=raw, out=out, workers=1, quiet=True)
+    rejects = pq.read_table(out / "rejects" / "lingoqa.parquet").to_pylist()
+    details = {r["clip_id"]: r["detail"] for r in rejects if r["reason"] == "missing_frame"}
+    rel = lambda p: p.relative_to(raw).as_posix()  # noqa: E731
+    assert details[f"scenery/{segments[0].name}"] == f"{rel(empty)}: empty file (0 bytes)"
+    assert details[f"scenery/{segments[1].name}"] == (
+        f"{rel(cut)}: truncated JPEG (300 bytes, no end-of-image marker)"
+    )
+    frames = _table(out / "frames" / "lingoqa")
+    assert not {f["clip_id"] for f in frames} & set(details)

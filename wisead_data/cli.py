@@ -33,6 +33,10 @@ def user_errors() -> Iterator[None]:
     except WiseadError as exc:
         typer.echo(f"Error: {exc}", err=True)
         raise typer.Exit(exc.exit_code) from None
+    except OSError as exc:  # the file system refused (permissions, disk full, ...)
+        where = f" ({exc.filename})" if exc.filename else ""
+        typer.echo(f"Error: {exc.strerror or exc}{where}; check the path and free space", err=True)
+        raise typer.Exit(1) from None
     except KeyboardInterrupt:
         typer.echo("Interrupted: rerun the same command to resume.", err=True)
         raise typer.Exit(130) from None
@@ -90,6 +94,13 @@ def build(
             rich_help_panel="Source options",
         ),
     ] = None,
+    subsets: Annotated[
+        str | None,
+        typer.Option(
+            help="lingoqa: comma-separated subset folders (default action,scenery,evaluation).",
+            rich_help_panel="Source options",
+        ),
+    ] = None,
     drop_no_risk: Annotated[
         bool,
         typer.Option(help="drama: skip records with Risk == No.", rich_help_panel="Source options"),
@@ -111,6 +122,7 @@ def build(
         options = {
             "stride": stride,
             "val_weathers": _int_list(val_weathers, "--val-weathers") if val_weathers else None,
+            "subsets": [x.strip() for x in subsets.split(",") if x.strip()] if subsets else None,
             "drop_no_risk": drop_no_risk or None,
             "cut_suggestion": cut_suggestion or None,
         }

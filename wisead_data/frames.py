@@ -59,11 +59,17 @@ class EncodedFrame:
 
 
 def jpeg_size(data: bytes) -> tuple[int, int]:
-    """(width, height) read from a JPEG header without decoding pixels."""
+    """(width, height) read from a JPEG header without decoding pixels.
+
+    Also refuses a truncated file (no end-of-image marker near its end), which the header
+    alone would not reveal: a partial unzip or tarball must not pass into the corpus.
+    """
     from PIL import Image
 
     if not data.startswith(b"\xff\xd8"):
         raise FrameError("not a JPEG (no SOI marker)")
+    if b"\xff\xd9" not in data[-4096:]:
+        raise FrameError(f"truncated JPEG ({len(data)} bytes, no end-of-image marker)")
     try:
         with Image.open(io.BytesIO(data)) as im:
             if im.format != "JPEG":
@@ -79,7 +85,12 @@ def decode_image(data: bytes) -> np.ndarray:
     """RGB uint8 pixels of an encoded image (JPEG, PNG, ...)."""
     import cv2
 
-    arr = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
+    if not data:
+        raise FrameError("empty file (0 bytes)")
+    try:
+        arr = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
+    except cv2.error as exc:
+        raise FrameError(f"undecodable image ({str(exc).strip().splitlines()[-1]})") from None
     if arr is None:
         raise FrameError("undecodable image")
     return np.ascontiguousarray(arr[:, :, ::-1])
@@ -127,9 +138,9 @@ def image_file_frame(
 ) -> EncodedFrame:
     """A stored frame from an image file's bytes: JPEG passed through byte for byte unless a
     crop or resize is needed; anything else decoded once and encoded once as JPEG."""
-    if crop is None and data.startswith(b"\xff\xd8"):
-        width, height = jpeg_size(data)
-        if not max_side or max(width, height) <= max_side:
+    if data.startswith(b"\xff\xd8"):
+        width, height = jpeg_size(data)  # also refuses a truncated file
+        if crop is None and (not max_side or max(width, height) <= max_side):
             return EncodedFrame(data, width, height)
     rgb = decode_image(data)
     if crop is not None:

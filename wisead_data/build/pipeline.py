@@ -156,8 +156,8 @@ def scan_source(
 ) -> list[ClipScan]:
     if not raw.is_dir():
         raise RawLayoutError(
-            f"{raw}: raw {src.name} release not found; expected a folder laid out as: "
-            f"{src.layout.splitlines()[0] if src.layout else '(see wisead-data sources)'}"
+            f"{raw}: raw {src.name} release not found (no such folder); point --raw at the "
+            f"release root (`wisead-data sources` shows the layout {src.name} expects)"
         )
     scans = sort_and_limit(list(src.scan(raw, options)), limit)
     _select_splits(scans, splits)
@@ -190,6 +190,8 @@ def build(
         raise UsageError(f"--workers {workers}: expected 1 or more")
     if not 1 <= jpeg_quality <= 100:
         raise UsageError(f"--jpeg-quality {jpeg_quality}: expected 1..100")
+    if max_side is not None and max_side < 1:
+        raise UsageError(f"--max-side {max_side}: expected a positive number of pixels")
     if limit is not None and limit < 0:
         raise UsageError(f"--limit {limit}: expected 0 or more")
     unknown_splits = sorted(set(splits or ()) - set(src.splits))
@@ -208,9 +210,9 @@ def build(
         options=opts.to_dict(),
     )
     raw, out = Path(raw).resolve(), Path(out).resolve()
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: is a file; expected a corpus folder (or a new path)")
     work = out / "_work" / source
-    if overwrite:
-        clean_source(out, source)
 
     if progress:
         progress("scan", 0, 0)
@@ -220,6 +222,8 @@ def build(
     clips = [s.task for s in scans if s.task is not None and s.task.samples]
     shards = cut_shards(clips, shard_size)
     phash = plan_hash(config.hash, shards, clips)
+    if overwrite:  # only now: a failed scan (say, a mistyped --raw) leaves the old build intact
+        clean_source(out, source)
     resuming = _check_resume(work, config, phash, len(shards))
     if not resuming and _has_output(out, source):
         raise ResumeError(

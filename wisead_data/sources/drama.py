@@ -60,21 +60,26 @@ def url_to_path(url: Any, key: str) -> str:
     return rel
 
 
-def parse_geometry(value: Any) -> list[list[int]] | None:
-    """Box corners as ints (`int(float(v))`); `[]` or a missing key means no box."""
+def parse_geometry(value: Any) -> tuple[list[list[int]] | None, str | None]:
+    """(box corners as ints via `int(float(v))`, None), or (None, why) when unparsable.
+
+    `[]` or a missing key means no box. Neither task needs the box, so a malformed one is
+    recorded in `meta` (`geometry_error`) and never costs the record its samples.
+    """
     if value is None or value == []:
-        return None
+        return None, None
     try:
-        return [[int(float(x)), int(float(y))] for x, y in value]
+        return [[int(float(x)), int(float(y))] for x, y in value], None
     except (TypeError, ValueError):
-        detail = f"geometry is not a list of [x, y] numbers: {value!r}"
-        raise _BadRecord("bad_record", detail) from None
+        return None, f"not a list of [x, y] numbers: {value!r}"[:200]
 
 
 def clip_paths(raw: Path, record: dict[str, Any]) -> tuple[str, str, str]:
     """(clip id, gif path, key-frame path) of a record, all relative to the raw root."""
     key_rel = url_to_path(record["s3_fileUrl"], "s3_fileUrl")
-    clip_rel = url_to_path(record["s3_instructionReference"], "s3_instructionReference")
+    reference = record["s3_instructionReference"]
+    has_reference = isinstance(reference, str) and reference.strip() != ""
+    clip_rel = url_to_path(reference, "s3_instructionReference") if has_reference else ""
     key_path = resolve_inside(raw, key_rel)
     if key_path is None:
         raise _BadRecord("path_escape", f"s3_fileUrl {key_rel!r} resolves outside the raw root")
@@ -84,7 +89,7 @@ def clip_paths(raw: Path, record: dict[str, Any]) -> tuple[str, str, str]:
             raise _BadRecord(
                 "path_escape", f"s3_instructionReference {clip_rel!r} resolves outside the raw root"
             )
-    else:  # a non-GIF clip reference: the clip is the movie.gif beside the key frame
+    else:  # no or a non-GIF clip reference: the clip is the movie.gif beside the key frame
         gif_path = str(PurePosixPath(key_path).parent / "movie.gif")
     folder = PurePosixPath(gif_path).parent
     parts = folder.parts
@@ -155,7 +160,7 @@ class DramaSource(Source):
             if missing:
                 raise _BadRecord("bad_record", f"missing keys: {', '.join(missing)}")
             clip_id, gif_path, key_path = clip_paths(raw, record)
-            geometry = parse_geometry(record.get("geometry"))
+            geometry, geometry_error = parse_geometry(record.get("geometry"))
         except _BadRecord as bad:
             orphan = ClipScan(f"~record-{pos:06d}", None, records=1)
             for task in self.tasks:
@@ -176,6 +181,7 @@ class DramaSource(Source):
             "Risk": record.get("Risk"),
             "Intention of Ego-vehicle": record.get("Intention of Ego-vehicle"),
             "geometry": geometry,
+            **({"geometry_error": geometry_error} if geometry_error else {}),
             "key_frame": key_path,
             "clip": gif_path,
         }
