@@ -190,3 +190,17 @@ def test_help_imports_no_heavy_library() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout == "[]\n"
+
+
+def test_closed_output_pipe_exits_quietly() -> None:
+    """`wisead-data sources | head -c 1` style: the reader leaves; no traceback, no message."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "wisead_data", "sources"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()
+    err = proc.stderr.read()
+    assert proc.wait() == 141
+    assert err == b""

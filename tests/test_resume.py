@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -54,41 +55,81 @@ def test_shard_size_changes_files_not_rows(big_raw: Path, tmp_path: Path) -> Non
         assert small[key] == large[key]
 
 
-_SLOW_BUILD = (
-    "import sys, time\n"
-    "import wisead_data.build.execute as ex\n"
-    "orig = ex.run_clip\n"
-    "def slow(clip, ctx):\n"
-    "    time.sleep(0.05)\n"
-    "    return orig(clip, ctx)\n"
-    "ex.run_clip = slow\n"
-    "from wisead_data.cli import main\n"
-    "main()\n"
-)
+_SLOW_SITE = """
+import time
+import wisead_data.build.execute as ex
+_orig = ex.run_clip
+def _slow(clip, ctx):
+    time.sleep(0.05)
+    return _orig(clip, ctx)
+ex.run_clip = _slow
+"""
 
 
-def test_killed_build_resumes_to_the_uninterrupted_result(big_raw: Path, tmp_path: Path) -> None:
+def _children(pid: int) -> set[int]:
+    out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(pid)], capture_output=True, text=True)
+    return {int(x) for x in out.stdout.split()}
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().split()[2] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_killed_build_resumes_to_the_uninterrupted_result(
+    big_raw: Path, tmp_path: Path, workers: int
+) -> None:
+    """kill -9 mid-way (every clip made slow by a sitecustomize that worker processes load too),
+    then the same command again: it finishes the rest and equals an uninterrupted build."""
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "sitecustomize.py").write_text(_SLOW_SITE)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(site), *sys.path]))
     out = tmp_path / "killed"
-    args = ["build", "drama", "--raw", str(big_raw), "--out", str(out), "--shard-size", "1", "-q"]
-    proc = subprocess.Popen([sys.executable, "-c", _SLOW_BUILD, *args])
+    args = [
+        "build",
+        "drama",
+        "--raw",
+        str(big_raw),
+        "--out",
+        str(out),
+        "--shard-size",
+        "1",
+        "-q",
+        "--workers",
+        str(workers),
+    ]
+    proc = subprocess.Popen([sys.executable, "-m", "wisead_data", *args], env=env)
     markers = out / "_work" / "drama" / "markers"
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
         if markers.is_dir() and len(list(markers.glob("*.json"))) >= 3:
             break
         time.sleep(0.01)
+    workers_pids = _children(proc.pid)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     plan = json.loads((out / "_work" / "drama" / "plan.json").read_text())
     done = len(list(markers.glob("*.json")))
     assert 3 <= done < plan["shards"], "the build was not killed mid-way"
     assert not (out / "manifests" / "drama.json").exists()  # no manifest: no finished build
+    deadline = time.monotonic() + 10  # worker processes leave with their parent
+    while any(_alive(p) for p in workers_pids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not [p for p in workers_pids if _alive(p)]
 
     rerun = subprocess.run(
         [sys.executable, "-m", "wisead_data", *args], capture_output=True, text=True
     )
     assert rerun.returncode == 0, rerun.stderr
-    assert f"built {plan['shards'] - done} shard task(s), reused {done}" in rerun.stdout
+    m = re.match(r"drama: built (\d+) shard task\(s\), reused (\d+)\n", rerun.stdout)
+    assert m, rerun.stdout
+    built_now, reused = int(m.group(1)), int(m.group(2))
+    assert built_now + reused == plan["shards"] and reused >= done and built_now >= 1
     assert not list(out.rglob("*.tmp"))
     build("drama", big_raw, tmp_path / "whole", shard_size=1)
     assert _content(out) == _content(tmp_path / "whole")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -33,6 +35,9 @@ def user_errors() -> Iterator[None]:
     except WiseadError as exc:
         typer.echo(f"Error: {exc}", err=True)
         raise typer.Exit(exc.exit_code) from None
+    except BrokenPipeError:  # the reader of our output left (e.g. `| head`): leave quietly
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        raise typer.Exit(141) from None
     except OSError as exc:  # the file system refused (permissions, disk full, ...)
         where = f" ({exc.filename})" if exc.filename else ""
         typer.echo(f"Error: {exc.strerror or exc}{where}; check the path and free space", err=True)

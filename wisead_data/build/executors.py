@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import threading
+import time
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Any
@@ -15,12 +17,21 @@ from .plan import ShardTask
 OnDone = Callable[[ShardTask, dict[str, Any]], None]
 
 
-def _init_worker() -> None:
+def _init_worker(parent: int) -> None:
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = "1"
     import cv2
 
     cv2.setNumThreads(1)
+    threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True).start()
+
+
+def _exit_with_parent(parent: int) -> None:
+    """A killed build (kill -9) must not leave its workers behind: they leave with it."""
+    while True:
+        time.sleep(0.5)
+        if os.getppid() != parent:
+            os._exit(1)
 
 
 def longest_first(shards: list[ShardTask]) -> list[ShardTask]:
@@ -34,7 +45,9 @@ def run_local(shards: list[ShardTask], ctx: ExecContext, workers: int, on_done: 
             on_done(shard, run_shard(shard, ctx))
         return
     spawn = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(workers, mp_context=spawn, initializer=_init_worker) as pool:
+    with ProcessPoolExecutor(
+        workers, mp_context=spawn, initializer=_init_worker, initargs=(os.getpid(),)
+    ) as pool:
         queue = list(ordered)
         running: dict[Any, ShardTask] = {}
         try:
