@@ -202,5 +202,6 @@ def test_closed_output_pipe_exits_quietly() -> None:
     assert proc.stdout is not None and proc.stderr is not None
     proc.stdout.close()
     err = proc.stderr.read()
+    proc.stderr.close()
     assert proc.wait() == 141
     assert err == b""
