@@ -31,7 +31,7 @@ ANNOTATIONS = "integrated_output_v2.json"
 URL_MARKER = "/data/drama/"
 REQUIRED = ("s3_fileUrl", "s3_instructionReference", "Caption", "Suggestions (to the ego car)")
 TASK_FIELDS = {"risk": "Caption", "suggestion": "Suggestions (to the ego car)"}
-EST_BYTES_PER_CLIP = 5 * 40_000 + 2 * 600  # 5 half-resolution JPEGs + 2 sample rows
+EST_BYTES_PER_CLIP = 5 * 120_000 + 2 * 600  # 5 half-resolution q95 JPEGs + 2 sample rows
 
 
 @dataclass(frozen=True, kw_only=True)
