@@ -3,7 +3,9 @@ to its front view once, frames stored once per route, counts that add up."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import shutil
 from collections import Counter
 from pathlib import Path
 
@@ -11,7 +13,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from wisead_data.sources.carla import CarlaOptions, CarlaSource
-from wisead_data.synthetic.carla import VIEW_H, VIEW_W, make_release, routes
+from wisead_data.synthetic.carla import VIEW_H, VIEW_W, make_release, routes, write_route
 from wisead_data.synthetic.pixels import decode_jpeg
 
 SEED = 6
@@ -120,3 +122,56 @@ def test_rejects_rows(built: tuple[Path, Path]) -> None:
     assert by_reason["nan_pose"]["record"] == 14
     for r in rows:
         assert str(raw) not in r["detail"]
+
+
+def test_hf_nesting_and_partial_rgb_front(tmp_path: Path) -> None:
+    """The HF release: TownXX/<route>/ folders, a bare-name index; one rgb_full route also has
+    rgb_front for frames 0-12 only (so its samples mix both)."""
+    from wisead_data.build.pipeline import build
+
+    raw, out = tmp_path / "raw", tmp_path / "corpus"
+    make_release(raw, seed=SEED)
+    specs = routes(SEED)
+    for r in specs:
+        name = r.clip_id.rsplit("/", 1)[-1]
+        town = f"Town{name.split('town')[1][:2]}"
+        if r.clip_id != f"{town}/{name}":
+            (raw / town).mkdir(exist_ok=True)
+            shutil.move(raw / r.clip_id, raw / town / name)
+    index = "".join(f"{r.clip_id.rsplit('/', 1)[-1]}/ {r.n_frames}\n" for r in specs if r.in_index)
+    (raw / "dataset_index.txt").write_text(index)
+    turn = specs[1]  # routes_town03_..., rgb_full
+    assert turn.images == "rgb_full"
+    write_route(tmp_path / "fronts", dataclasses.replace(turn, images="rgb_front"))
+    route_dir = raw / "Town03" / turn.clip_id
+    (route_dir / "rgb_front").mkdir()
+    for i in range(13):
+        name = f"{i:04d}.jpg"
+        shutil.copy(
+            tmp_path / "fronts" / turn.clip_id / "rgb_front" / name, route_dir / "rgb_front"
+        )
+
+    build("carla", raw=raw, out=out, workers=1, options={"stride": 10}, quiet=True)
+    manifest = json.loads((out / "manifests" / "carla.json").read_text())
+    counts = manifest["counts"]
+    assert counts["samples_total"] == 11  # as the flat layout (test_layout_and_counts)
+    assert counts["rejects"] == {"bad_measurements": 1, "missing_frame": 1, "nan_pose": 1}
+    samples = _table(out / "samples" / "carla")
+    assert {s["clip_id"] for s in samples} == {
+        "Town01/routes_town01_short_w2_11_16_08_27_10",
+        "Town02/routes_town02_short_w13_12_01_14_30_00",
+        "Town03/routes_town03_long_w12_11_20_10_05_44",
+        "Town05/routes_town05_long_w7_11_28_18_28_35",
+    }
+    frames = [f for f in _table(out / "frames" / "carla") if f["clip_id"].startswith("Town03/")]
+    kinds = Counter()
+    for fr in frames:
+        data = fr["image"]["bytes"]
+        if fr["index"] <= 12:
+            assert data == (route_dir / "rgb_front" / f"{fr['index']:04d}.jpg").read_bytes()
+            kinds["rgb_front"] += 1
+        else:
+            assert decode_jpeg(data) == (fr["index"], 0)  # rgb_full's front view
+            kinds["rgb_full"] += 1
+        assert (fr["width"], fr["height"]) == (VIEW_W, VIEW_H)
+    assert kinds["rgb_front"] > 0 and kinds["rgb_full"] > 0

@@ -158,7 +158,7 @@ def test_frame_files(tmp_path: Path) -> None:
         indices = [f.index for f in files]
         assert indices == sorted(set(indices))
         assert set(indices) == {i for s in clip.task.samples for i in s.frames}
-        assert clip.task.est_bytes == 60_000 * len(files)
+        assert clip.task.est_bytes == 100_000 * len(files)  # ~ a q95 800x600 JPEG
         full = "rgb_full" in files[0].path
         for ff in files:
             folder = "rgb_full" if full else "rgb_front"
@@ -197,6 +197,30 @@ def test_val_weathers_override(tmp_path: Path) -> None:
         }
     assert CarlaOptions(val_weathers="12, 13,20").val_weathers == (12, 13, 20)
     assert CarlaOptions().to_dict() == {"stride": 10, "val_weathers": [12, 13, 20]}
+
+
+@pytest.mark.parametrize(
+    ("value", "shown"),
+    [((25,), "25"), ([12, 25], "25"), ("12,13,20,21", "21"), ("-1, 3", "-1"), ((30, 99), "30,99")],
+)
+def test_val_weathers_outside_0_20_are_a_usage_error(value: object, shown: str) -> None:
+    with pytest.raises(UsageError) as info:
+        CarlaOptions(val_weathers=value)  # type: ignore[arg-type]
+    assert str(info.value) == (
+        f"--val-weathers {shown}: CARLA weather ids are 0..20 (0 = ClearNoon ... 20 = "
+        "HardRainNight). Fix: pass ids in 0..20, e.g. --val-weathers 12,13,20 (LMDrive's "
+        "validation weathers)."
+    )
+
+
+def test_val_weathers_accepted_forms() -> None:
+    assert CarlaOptions(val_weathers=(20, 0, 0)).val_weathers == (0, 20)
+    assert CarlaOptions(val_weathers=[12, 13, 20]).val_weathers == (12, 13, 20)
+    assert CarlaOptions(val_weathers="12,13,20").val_weathers == (12, 13, 20)
+    assert CarlaOptions(val_weathers=()).val_weathers == ()
+    for bad in ((12.5,), (True,), 12):
+        with pytest.raises(UsageError, match="--val-weathers must be weather ids 0-20"):
+            CarlaOptions(val_weathers=bad)  # type: ignore[arg-type]
 
 
 @pytest.mark.parametrize("stride", [0, -3, 2.5, True, "10"])
@@ -370,3 +394,293 @@ def test_scan_is_deterministic_and_relative(tmp_path: Path) -> None:
     ]
     assert first == again
     assert [c[0] for c in first] == sorted(c[0] for c in first)
+
+
+# --- dataset_index.txt: HF folder nesting, spellings, encoding ------------------------------
+
+
+def town_folder(clip_id: str) -> str:
+    """`Town01/routes_town01_...` for a route folder name (the HF release's data/TownXX/)."""
+    name = clip_id.rsplit("/", 1)[-1]
+    return f"Town{name.split('town')[1][:2]}/{name}"
+
+
+def hf_layout(raw: Path, seed: int = 0) -> dict[str, str]:
+    """The synthetic release re-nested as extracted from HF (TownXX/<route>/) with LMDrive's
+    bare-name index; returns original clip id -> clip id on disk."""
+    make_release(raw, seed=seed)
+    moved = {}
+    for route in routes(seed):
+        new = town_folder(route.clip_id)
+        if new != route.clip_id:
+            (raw / new).parent.mkdir(exist_ok=True)
+            shutil.move(raw / route.clip_id, raw / new)
+        moved[route.clip_id] = new
+    bare = [f"{r.clip_id.rsplit('/', 1)[-1]}/ {r.n_frames}\n" for r in routes(seed) if r.in_index]
+    (raw / "dataset_index.txt").write_text("".join(bare))
+    return moved
+
+
+def outcome(clip: ClipScan) -> tuple:
+    """A clip's samples and rejects with its clip id taken out (to compare two layouts)."""
+    samples = [
+        (s.record, s.question, s.answer, s.split, s.frames, s.meta["image_folder"])
+        for s in (clip.task.samples if clip.task else [])
+    ]
+    rejects = [(r.reason, r.record, r.split) for r in clip.rejects]
+    return samples, rejects, dict(clip.skipped), clip.records
+
+
+def test_index_bare_names_found_under_town_folders(tmp_path: Path) -> None:
+    make_release(tmp_path / "flat")
+    moved = hf_layout(tmp_path / "hf")
+    flat = scan(tmp_path / "flat")
+    source = CarlaSource()
+    hf = {c.clip_id: c for c in source.scan(tmp_path / "hf", CarlaOptions())}
+    listed = [r.clip_id for r in routes(0) if r.in_index]
+    assert sorted(hf) == sorted(moved[c] for c in listed)  # the real paths on disk
+    assert sorted(hf) == [
+        "Town01/routes_town01_short_w2_11_16_08_27_10",
+        "Town02/routes_town02_short_w13_12_01_14_30_00",
+        "Town03/routes_town03_long_w12_11_20_10_05_44",
+        "Town05/routes_town05_long_w7_11_28_18_28_35",
+    ]
+    for old in listed:
+        clip = hf[moved[old]]
+        assert outcome(clip) == outcome(flat[old])
+        assert all(s.id.startswith(f"carla/{moved[old]}/") for s in clip.task.samples)
+        assert all(s.meta["route"] == moved[old] for s in clip.task.samples)
+        assert all(f.path.startswith(f"{moved[old]}/") for f in clip.task.files)
+        assert all(r.clip_id == moved[old] for r in clip.rejects)
+    assert sum(len(c.task.samples) for c in hf.values()) == 11
+    assert sorted(r.reason for c in hf.values() for r in c.rejects) == [
+        "bad_measurements",
+        "missing_frame",
+        "nan_pose",
+    ]
+    assert source.notes() == [
+        "4 routes listed in dataset_index.txt were found by folder name (e.g. "
+        "routes_town01_short_w2_11_16_08_27_10/ at Town01/routes_town01_short_w2_11_16_08_27_10/, "
+        "as the HF release extracts them)",
+        "1 route folders not listed in dataset_index.txt were not read (the index is "
+        "authoritative; LMDrive leaves out routes under 32 frames), e.g. "
+        "Town04/routes_town04_short_w1_12_02_09_00_00",
+    ]
+
+
+def test_index_name_match_must_be_unique(tmp_path: Path) -> None:
+    moved = hf_layout(tmp_path)
+    a = moved["routes_town01_short_w2_11_16_08_27_10"]
+    b = moved["routes_town02_short_w13_12_01_14_30_00"]
+    shutil.copytree(tmp_path / a, tmp_path / "mirror" / a.split("/")[1])  # a 2nd routes_town01
+    shutil.copytree(tmp_path / b, tmp_path / "mirror" / b.split("/")[1])  # a 2nd routes_town02
+    (tmp_path / "dataset_index.txt").write_text(
+        f"{a.split('/')[1]}/ 60\n{b}/ 40\nTown02/{b.split('/')[1]}/ 40\n"
+        "routes_town09_short_w3_01_01_01_01_01/ 40\n"
+    )
+    source = CarlaSource()
+    clips = {c.clip_id: c for c in source.scan(tmp_path, CarlaOptions())}
+    # the bare town01 name is ambiguous; the listed Town02/ path exists as written
+    assert sorted(clips) == [
+        "Town02/routes_town02_short_w13_12_01_14_30_00",
+        "routes_town01_short_w2_11_16_08_27_10",
+        "routes_town09_short_w3_01_01_01_01_01",
+    ]
+    amb = clips["routes_town01_short_w2_11_16_08_27_10"]  # grid 4..54, horizon f <= 34
+    assert [(r.reason, r.record) for r in amb.rejects] == [
+        ("bad_measurements", f) for f in (4, 14, 24, 34)
+    ]
+    assert amb.rejects[0].detail == (
+        "routes_town01_short_w2_11_16_08_27_10/: route folder missing (listed in "
+        "dataset_index.txt line 1), and 2 folders of that name exist: "
+        "Town01/routes_town01_short_w2_11_16_08_27_10, "
+        "mirror/routes_town01_short_w2_11_16_08_27_10. Fix: list the route by its path "
+        "relative to the raw root"
+    )
+    absent = clips["routes_town09_short_w3_01_01_01_01_01"]  # no folder of that name at all
+    assert absent.rejects[0].detail == (
+        "routes_town09_short_w3_01_01_01_01_01/: route folder missing (listed in "
+        "dataset_index.txt line 4). Fix: extract its tarball or drop the line"
+    )
+    assert len(clips[b].task.samples) > 0
+    assert not any("found by folder name" in n for n in source.notes())
+
+    # a listed parent/name path that is missing matches the one folder ending in it
+    (tmp_path / "data").mkdir()
+    shutil.move(tmp_path / "Town01", tmp_path / "data" / "Town01")  # + mirror/routes_town01_...
+    (tmp_path / "dataset_index.txt").write_text(f"Town01/{a.split('/')[1]}/ 60\n")
+    (clip,) = CarlaSource().scan(tmp_path, CarlaOptions())
+    assert clip.clip_id == f"data/{a}" and len(clip.task.samples) == 3
+
+
+def test_index_spellings_of_one_route_are_one_clip(tmp_path: Path) -> None:
+    moved = hf_layout(tmp_path)
+    town05 = moved["Town05/routes_town05_long_w7_11_28_18_28_35"]
+    town01 = moved["routes_town01_short_w2_11_16_08_27_10"]
+    name01 = town01.split("/")[1]
+    (tmp_path / "dataset_index.txt").write_text(
+        f"{town05}/ 50\n./{town05}/ 50\n{town05.replace('/', '//')} 50\n"
+        f"Town05/../{town05}/ 50\n{town05.split('/')[1]}/ 50\n"
+        f"{name01}/ 60\n./{name01}/ 60\n{town01}/ 60\n"
+    )
+    source = CarlaSource()
+    ids = [c.clip_id for c in source.scan(tmp_path, CarlaOptions())]
+    assert ids == [town01, town05]  # once each, at the real path
+    assert source.notes()[0].startswith("1 routes listed in dataset_index.txt were found by")
+
+
+def test_index_not_utf8_is_an_annotation_error(tmp_path: Path) -> None:
+    make_release(tmp_path)
+    index = tmp_path / "dataset_index.txt"
+    index.write_bytes("routes_town01_short_w2_11_16_08_27_10/ 60\n".encode("utf-16"))
+    with pytest.raises(AnnotationError) as info:
+        list(CarlaSource().scan(tmp_path, CarlaOptions()))
+    message = str(info.value)
+    assert message.startswith(f"{index}: cannot be read (UnicodeDecodeError: ")
+    assert message.endswith(
+        "expected UTF-8 text with one '<route_dir>/ <num_frames>' per line. Fix: re-save it as "
+        "UTF-8 (or make it readable), or delete dataset_index.txt to discover the route folders "
+        "instead."
+    )
+
+
+def test_unreadable_index_and_folders(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import os
+
+    write_hand_tree(tmp_path)
+    index = tmp_path / "dataset_index.txt"
+    read_text = Path.read_text
+
+    def no_index(self: Path, *args: object, **kwargs: object) -> str:
+        if self == index:
+            raise PermissionError(13, "Permission denied", str(self))
+        return read_text(self, *args, **kwargs)
+
+    with monkeypatch.context() as m:
+        m.setattr(Path, "read_text", no_index)
+        with pytest.raises(AnnotationError, match=r"cannot be read \(PermissionError: "):
+            list(CarlaSource().scan(tmp_path, CarlaOptions()))
+
+    listdir, scandir = os.listdir, os.scandir
+    denied = {tmp_path / H2 / "measurements", tmp_path / H1}
+
+    def guard(real):
+        def call(path=".", *args):
+            if Path(path) in denied:
+                raise PermissionError(13, "Permission denied", str(path))
+            return real(path, *args)
+
+        return call
+
+    monkeypatch.setattr(os, "listdir", guard(listdir))
+    monkeypatch.setattr(os, "scandir", guard(scandir))
+    clips = scan(tmp_path)
+    h1, h2 = clips[H1], clips[H2]
+    assert h1.task is None and [(r.reason, r.record) for r in h1.rejects] == [
+        ("bad_measurements", f) for f in (4, 14, 24)
+    ]
+    assert h1.rejects[0].detail.startswith(f"{H1}/: route folder unreadable (PermissionError: ")
+    assert h1.rejects[0].detail.endswith(
+        "(listed in dataset_index.txt line 1). Fix: make it readable"
+    )
+    assert h2.task is None and [(r.reason, r.record, r.input) for r in h2.rejects] == [
+        ("bad_measurements", 4, f"{H2}/measurements"),
+        ("bad_measurements", 14, f"{H2}/measurements"),
+    ]
+    assert h2.rejects[0].detail.startswith(
+        f"{H2}/measurements/: unreadable folder (PermissionError: "
+    )
+
+
+def test_measurements_not_utf8_is_bad_measurements(tmp_path: Path) -> None:
+    write_hand_tree(tmp_path)
+    (tmp_path / H2 / "measurements" / "0019.json").write_bytes(b'{"gps_x": "\xff"}')
+    (tmp_path / H1 / "measurements_all.json").write_bytes(b"[\xfe]")
+    clips = scan(tmp_path)
+    h1 = clips[H1]
+    assert h1.task is None and [(r.reason, r.record) for r in h1.rejects] == [
+        ("bad_measurements", f) for f in (4, 14, 24)
+    ]
+    assert h1.rejects[0].detail.startswith(
+        f"{H1}/measurements_all.json: unreadable JSON (UnicodeDecodeError: "
+    )
+    (r4, r14) = clips[H2].rejects  # frame 19 = the 3rd waypoint of f = 4
+    assert (r4.reason, r4.record, r14.record) == ("bad_measurements", 4, 14)
+    assert r4.detail.startswith(f"{H2}/measurements/0019.json: unreadable JSON (UnicodeDecodeError")
+
+
+# --- images: rgb_front per frame, else rgb_full's front view ---------------------------------
+
+P1 = "routes_town06_short_w8_07_07_07_07_07"  # rgb_front 0..12, rgb_full all but 22
+P2 = "routes_town07_short_w9_08_08_08_08_08"  # rgb_full only, no 0012
+P3 = "routes_town05_short_w1_09_09_09_09_09"  # rgb_front only, no 0030
+
+
+def write_image_tree(raw: Path) -> None:
+    frames = [
+        {
+            "gps_x": 0.5 * i,
+            "gps_y": 0.0,
+            "theta": 0.0,
+            "speed": 5.0,
+            "far_node_x": 0.5 * i + 20,
+            "far_node_y": 1.0,
+        }
+        for i in range(50)
+    ]
+    for route, front, full in (
+        (P1, range(13), [i for i in range(50) if i != 22]),
+        (P2, (), [i for i in range(50) if i != 12]),
+        (P3, [i for i in range(50) if i != 30], ()),
+    ):
+        (raw / route).mkdir(parents=True)
+        (raw / route / "measurements_all.json").write_text(json.dumps(frames))
+        for folder, present in (("rgb_front", front), ("rgb_full", full)):
+            if present:
+                (raw / route / folder).mkdir()
+            for i in present:
+                (raw / route / folder / f"{i:04d}.jpg").write_bytes(b"%s %d" % (folder.encode(), i))
+    (raw / "dataset_index.txt").write_text(f"{P1}/ 50\n{P2}/ 50\n{P3}/ 50\n")
+
+
+def test_images_chosen_per_frame(tmp_path: Path) -> None:
+    write_image_tree(tmp_path)
+    clips = scan(tmp_path)  # grid 4 14 24 34 44; horizon needs f <= 24
+    p1 = clips[P1]
+    assert [(s.record, s.meta["image_folder"]) for s in p1.task.samples] == [
+        (4, "rgb_front"),
+        (14, "rgb_full"),  # frames 10-12 from rgb_front, 13-14 from rgb_full
+    ]
+    front, crop = (None, "rgb_front"), ((0.0, 0.0, 1.0, 0.25), "rgb_full")
+    want = [(i, *(front if i <= 12 else crop)) for i in (0, 1, 2, 3, 4, 10, 11, 12, 13, 14)]
+    assert [(f.index, f.crop, f.path) for f in p1.task.files] == [
+        (i, c, f"{P1}/{folder}/{i:04d}.jpg") for i, c, folder in want
+    ]
+    assert p1.task.est_bytes == 100_000 * 10
+    (r,) = p1.rejects
+    assert (r.reason, r.record) == ("missing_frame", 24)
+    assert r.detail == (
+        f"{P1}/rgb_front/0022.jpg and {P1}/rgb_full/0022.jpg: file missing "
+        f"(frames 20 .. 24 of sample carla/{P1}/0024)"
+    )
+
+    p2 = clips[P2]
+    assert [(s.record, s.meta["image_folder"]) for s in p2.task.samples] == [
+        (4, "rgb_full"),
+        (24, "rgb_full"),
+    ]
+    assert {f.crop for f in p2.task.files} == {(0.0, 0.0, 1.0, 0.25)}
+    (r,) = p2.rejects
+    assert r.detail == (
+        f"{P2}/rgb_front/0012.jpg and {P2}/rgb_full/0012.jpg: file missing "
+        f"(frames 10 .. 14 of sample carla/{P2}/0014)"
+    )
+
+    p3 = clips[P3]  # no rgb_full folder: only the rgb_front path is named
+    assert [s.meta["image_folder"] for s in p3.task.samples] == ["rgb_front"] * 3
+    assert p3.rejects == []
+    (tmp_path / P3 / "rgb_front" / "0021.jpg").unlink()
+    (r,) = scan(tmp_path)[P3].rejects
+    assert r.detail == (
+        f"{P3}/rgb_front/0021.jpg: file missing (frames 20 .. 24 of sample carla/{P3}/0024)"
+    )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -155,6 +156,29 @@ def test_rotation_invariance(
 def test_nan_propagates_for_callers_to_reject() -> None:
     out = to_ego([[1.0, 2.0]], [0.0, 0.0], float("nan"))
     assert not np.isfinite(out).any()
+
+
+NAN, INF = float("nan"), float("inf")
+
+
+@pytest.mark.parametrize(
+    ("points", "ego", "theta"),
+    [
+        ([[1.0, 2.0]], [0.0, 0.0], NAN),  # NaN compass: LMDrive's first frames
+        ([[1.0, 2.0]] * 5, [0.0, 0.0], NAN),
+        ([[1.0, 2.0]] * 5, [0.0, 0.0], INF),  # cos(inf): "invalid value encountered in cos"
+        ([[INF, 1.0]] * 5, [0.0, 0.0], 0.3),  # "invalid value encountered in matmul"
+        ([[INF, 1.0]], [INF, 0.0], 0.3),  # inf - inf
+        ([[NAN, 1.0]] * 5, [NAN, 0.0], NAN),
+    ],
+)
+def test_non_finite_poses_are_quiet(points: list, ego: list, theta: float) -> None:
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a RuntimeWarning would fail here (and under pytest)
+        out = to_ego(points, ego, theta)
+        local = lmdrive_local(points, ego, theta)
+    assert out.shape == local.shape == (len(points), 2)
+    assert not np.isfinite(out).all() and not np.isfinite(local).all()
 
 
 # --- strict parsing ------------------------------------------------------------------------

@@ -48,8 +48,9 @@ def lmdrive_local(points: ArrayLike, ego: ArrayLike, theta: float) -> np.ndarray
     pts = _points(points)
     e = np.asarray(ego, dtype=np.float64).reshape(2)
     phi = np.pi / 2 + float(theta)
-    rot = np.array([[np.cos(phi), -np.sin(phi)], [np.sin(phi), np.cos(phi)]])
-    return (rot.T @ (pts - e).T).T
+    with np.errstate(invalid="ignore"):  # NaN/inf poses give NaN quietly; callers reject them
+        rot = np.array([[np.cos(phi), -np.sin(phi)], [np.sin(phi), np.cos(phi)]])
+        return (rot.T @ (pts - e).T).T
 
 
 def to_ego(points: ArrayLike, ego: ArrayLike, theta: float) -> np.ndarray:
