@@ -41,5 +41,5 @@ def drama_corpus(drama_raw: Path, tmp_path_factory: pytest.TempPathFactory) -> P
     from wisead_data.build.pipeline import build
 
     out = tmp_path_factory.mktemp("drama-corpus")
-    build("drama", drama_raw, out, workers=1, quiet=True)
+    build("drama", drama_raw, out, workers=1)
     return out

@@ -26,7 +26,7 @@ def built(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     base = tmp_path_factory.mktemp("carla-build")
     raw, out = base / "raw", base / "corpus"
     make_release(raw, seed=SEED)
-    build("carla", raw=raw, out=out, workers=1, options={"stride": 10}, quiet=True)
+    build("carla", raw=raw, out=out, workers=1, options={"stride": 10})
     return raw, out
 
 
@@ -151,7 +151,7 @@ def test_hf_nesting_and_partial_rgb_front(tmp_path: Path) -> None:
             tmp_path / "fronts" / turn.clip_id / "rgb_front" / name, route_dir / "rgb_front"
         )
 
-    build("carla", raw=raw, out=out, workers=1, options={"stride": 10}, quiet=True)
+    build("carla", raw=raw, out=out, workers=1, options={"stride": 10})
     manifest = json.loads((out / "manifests" / "carla.json").read_text())
     counts = manifest["counts"]
     assert counts["samples_total"] == 11  # as the flat layout (test_layout_and_counts)

@@ -19,7 +19,7 @@ def built(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     base = tmp_path_factory.mktemp("lingoqa-build")
     raw, out = base / "raw", base / "corpus"
     make_release(raw, seed=5)
-    pipeline.build("lingoqa", raw=raw, out=out, workers=1, quiet=True)
+    pipeline.build("lingoqa", raw=raw, out=out, workers=1)
     return raw, out
 
 
@@ -156,7 +156,7 @@ def test_duckdb_query(built: tuple[Path, Path]) -> None:
 def test_rebuild_is_identical(built: tuple[Path, Path], tmp_path: Path) -> None:
     raw, out = built
     again = tmp_path / "corpus"
-    pipeline.build("lingoqa", raw=raw, out=again, workers=2, quiet=True)
+    pipeline.build("lingoqa", raw=raw, out=again, workers=2)
     for rel in ("samples/lingoqa", "frames/lingoqa"):
         a = sorted(
             (r["id"] if "id" in r else r["frame_id"], r.get("sha256")) for r in _table(out / rel)
@@ -175,7 +175,7 @@ def test_empty_and_truncated_frames_reject_their_segments(tmp_path: Path) -> Non
     empty, cut = segments[0] / "1.jpg", segments[1] / "4.jpg"
     empty.write_bytes(b"")
     cut.write_bytes(cut.read_bytes()[:300])
-    pipeline.build("lingoqa", raw=raw, out=out, workers=1, quiet=True)
+    pipeline.build("lingoqa", raw=raw, out=out, workers=1)
     rejects = pq.read_table(out / "rejects" / "lingoqa.parquet").to_pylist()
     details = {r["clip_id"]: r["detail"] for r in rejects if r["reason"] == "missing_frame"}
     rel = lambda p: p.relative_to(raw).as_posix()  # noqa: E731

@@ -143,6 +143,7 @@ def test_rerun_is_up_to_date_and_lost_marker_reruns_one_shard(
     assert again.up_to_date and again.shards_run == 0
     (tmp_path / "manifests" / "drama.json").unlink()
     (tmp_path / "_work" / "drama" / "markers" / "part-00002.json").unlink()
+    (tmp_path / "_work" / "drama" / "scan-rejects.parquet").unlink()  # rewritten on resume
     third = build("drama", big_raw, tmp_path, shard_size=1)
     n_shards = json.loads((tmp_path / "_work" / "drama" / "plan.json").read_text())["shards"]
     assert (third.shards_run, third.shards_reused) == (1, n_shards - 1)

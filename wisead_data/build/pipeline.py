@@ -164,6 +164,45 @@ def scan_source(
     return scans
 
 
+def _save_plan(
+    out: Path,
+    config: BuildConfig,
+    phash: str,
+    shards: list[ShardTask],
+    scans: list[ClipScan],
+    *,
+    write_plan: bool,
+) -> None:
+    """The scan's rejects (rewritten every run: deterministic and cheap) and, for a new build,
+    `plan.json`: config, hashes and the shard cut, for people and for resumes."""
+    source = config.source
+    work = out / "_work" / source
+    work.mkdir(parents=True, exist_ok=True)
+    scan_rejects = [r for s in scans for r in s.rejects]
+    rel = f"_work/{source}/scan-rejects.parquet"
+    write_table(out, rel, reject_rows(source, scan_rejects), "rejects")
+    if not write_plan:
+        return
+    plan = {
+        "source": source,
+        "config": config.hashed(),
+        "config_hash": config.hash,
+        "plan_hash": phash,
+        "shards": len(shards),
+        "shard_tasks": [
+            {
+                "name": s.name,
+                "clips": len(s.clips),
+                "est_bytes": s.est_bytes,
+                "first_clip": s.clips[0].clip_id,
+                "last_clip": s.clips[-1].clip_id,
+            }
+            for s in shards
+        ],
+    }
+    write_json_atomic(work / "plan.json", json.dumps(plan, indent=1))
+
+
 def build(
     source: str,
     raw: Path,
@@ -177,7 +216,6 @@ def build(
     jpeg_quality: int = 95,
     max_side: int | None = None,
     options: dict[str, Any] | None = None,
-    quiet: bool = True,
     progress: Progress | None = None,
 ) -> BuildResult:
     """Build `source` from the raw release at `raw` into the corpus at `out`.
@@ -236,33 +274,7 @@ def build(
         if manifest.plan_hash == phash:
             return BuildResult(manifest, time.monotonic() - started, 0, len(shards), True)
 
-    scan_rejects = [r for s in scans for r in s.rejects]
-    if not resuming:
-        work.mkdir(parents=True, exist_ok=True)
-        write_table(
-            out,
-            f"_work/{source}/scan-rejects.parquet",
-            reject_rows(source, scan_rejects),
-            "rejects",
-        )
-        plan = {
-            "source": source,
-            "config": config.hashed(),
-            "config_hash": config.hash,
-            "plan_hash": phash,
-            "shards": len(shards),
-            "shard_tasks": [
-                {
-                    "name": s.name,
-                    "clips": len(s.clips),
-                    "est_bytes": s.est_bytes,
-                    "first_clip": s.clips[0].clip_id,
-                    "last_clip": s.clips[-1].clip_id,
-                }
-                for s in shards
-            ],
-        }
-        write_json_atomic(work / "plan.json", json.dumps(plan, indent=1))
+    _save_plan(out, config, phash, shards, scans, write_plan=not resuming)
     _remove_temp_files(out, source)
 
     ctx = ExecContext(source, raw, out, phash, jpeg_quality, max_side, config.hash)
