@@ -150,6 +150,78 @@ def build(
             typer.echo(line)
 
 
+CorpusArg = Annotated[Path, typer.Argument(help="Corpus folder (the --out of `build`).")]
+
+
+@app.command()
+def stats(corpus: CorpusArg) -> None:
+    """Samples by source, task and split; frames and bytes; rejects and skips by reason."""
+    from .corpus.layout import Corpus
+    from .corpus.stats import stats_lines
+
+    with user_errors():
+        for line in stats_lines(Corpus(corpus)):
+            typer.echo(line)
+
+
+@app.command()
+def query(
+    corpus: CorpusArg,
+    sql: Annotated[
+        str, typer.Argument(help="SQL over samples, frames, rejects, shards, manifests.")
+    ],
+    csv: Annotated[bool, typer.Option("--csv", help="CSV instead of a table.")] = False,
+) -> None:
+    """Run DuckDB SQL over the corpus views (finished builds only)."""
+    from .corpus.layout import Corpus
+    from .corpus.query import run_query
+
+    with user_errors():
+        columns, rows = run_query(Corpus(corpus), sql)
+        if csv:
+            import csv as csv_module
+
+            writer = csv_module.writer(sys.stdout, lineterminator="\n")
+            writer.writerow(columns)
+            writer.writerows(rows)
+            return
+        from rich.table import Table
+
+        from .report import console
+
+        table = Table(*columns, show_edge=False)
+        for row in rows:
+            table.add_row(*("NULL" if v is None else str(v)[:200] for v in row))
+        console().print(table)
+        typer.echo(f"({len(rows)} rows)")
+
+
+@app.command()
+def verify(corpus: CorpusArg) -> None:
+    """Check every finished build: checksums, row counts, schemas, counts, frame ids."""
+    from .corpus.layout import Corpus
+    from .corpus.verify import verify as run_verify
+    from .errors import CorpusError
+
+    with user_errors():
+        root = Corpus(corpus)
+        reports = run_verify(root)
+        if not reports:
+            raise CorpusError(f"{corpus}: no finished build to verify (no manifests/*.json)")
+        for r in reports:
+            state = "ok" if not r.problems else f"{len(r.problems)} problem(s)"
+            typer.echo(
+                f"{r.source}: {state}: {r.files} files, {r.bytes / 1e6:,.1f} MB, "
+                f"{r.samples:,} samples, {r.frames:,} frames"
+            )
+            for problem in r.problems:
+                typer.echo(f"  {problem}")
+        for source in root.unfinished():
+            typer.echo(f"{source}: unfinished build (no manifest), not verified")
+        if any(r.problems for r in reports):
+            raise typer.Exit(1)
+
+
 @app.command()
 def demo(
     out: Annotated[Path, typer.Option("--out", help="Folder for the demo corpus.")] = Path(
