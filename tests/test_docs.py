@@ -36,7 +36,7 @@ def test_makefile_and_ci_run_the_readme_commands() -> None:
 def test_every_command_is_documented_and_has_help() -> None:
     group = typer.main.get_command(app)
     commands = sorted(group.commands)  # type: ignore[attr-defined]
-    assert commands == ["build", "demo", "query", "sources", "stats", "verify"]
+    assert commands == ["build", "demo", "finalize", "query", "sources", "stats", "verify"]
     for name in commands:
         assert f"wisead-data {name}" in README
         result = runner.invoke(app, [name, "--help"])

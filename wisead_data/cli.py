@@ -80,6 +80,13 @@ def build(
     max_side: Annotated[
         int | None, typer.Option(help="Downscale frames to this longer side.")
     ] = None,
+    num_shards: Annotated[
+        int | None,
+        typer.Option(help="Split the shard tasks into N slices (e.g. a Slurm array) ..."),
+    ] = None,
+    shard_index: Annotated[
+        int | None, typer.Option(help="... and run only slice I (0 .. N-1).")
+    ] = None,
     resume: Annotated[
         bool,
         typer.Option(
@@ -144,10 +151,29 @@ def build(
                 jpeg_quality=jpeg_quality,
                 max_side=max_side,
                 options=options,
+                num_shards=num_shards,
+                shard_index=shard_index,
                 progress=progress,
             )
         for line in build_summary(result):
             typer.echo(line)
+
+
+@app.command()
+def finalize(
+    source: Annotated[str, typer.Argument(help="Source name.")],
+    out: OutOpt,
+) -> None:
+    """Write the manifest of a sliced build once every shard task has its marker."""
+    from .build.finalize import finalize_saved
+    from .build.pipeline import BuildResult
+    from .report import build_summary
+
+    with user_errors():
+        manifest = finalize_saved(out, source)
+        for line in build_summary(BuildResult(manifest, 0.0, 0, 0, True))[1:]:
+            typer.echo(line)
+        typer.echo(f"{source}: manifest written ({out / 'manifests' / (source + '.json')})")
 
 
 CorpusArg = Annotated[Path, typer.Argument(help="Corpus folder (the --out of `build`).")]

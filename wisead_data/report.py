@@ -59,17 +59,18 @@ def progress_bar(enabled: bool) -> Iterator[Progress | None]:
 def build_summary(result: BuildResult) -> list[str]:
     """The lines printed after a build: samples by task and split, frames, rejects, speed."""
     m = result.manifest
-    c = m.counts
-    lines = []
-    state = (
-        "up to date (nothing to do)"
-        if result.up_to_date
-        else (
-            f"built {result.shards_run} shard task(s)"
-            + (f", reused {result.shards_reused}" if result.shards_reused else "")
-        )
+    ran = f"built {result.shards_run} shard task(s)" + (
+        f", reused {result.shards_reused}" if result.shards_reused else ""
     )
-    lines.append(f"{m.source}: {state}")
+    if m is None:
+        shown = ", ".join(result.missing[:5]) + (" ..." if len(result.missing) > 5 else "")
+        return [
+            f"slice done: {ran}",
+            f"  {len(result.missing)} shard task(s) of other slices unfinished ({shown}); the "
+            "slice that completes the set, or `wisead-data finalize`, writes the manifest",
+        ]
+    c = m.counts
+    lines = [f"{m.source}: {'up to date (nothing to do)' if result.up_to_date else ran}"]
     lines.append(f"  input records {c.records}, candidate samples {c.input}")
     for task, by_split in c.samples.items():
         for split, n in by_split.items():

@@ -6,21 +6,18 @@ import dataclasses
 import json
 import shutil
 import time
-from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import pyarrow.parquet as pq
-
 from ..errors import RawLayoutError, ResumeError, UsageError
 from ..sources import get_source
 from ..sources.base import ClipScan, Reject, Source, SourceOptions
-from ..templates import load_templates
 from .execute import ExecContext, reject_rows
 from .executors import run_local
-from .manifest import Manifest, build_counts, merge_rejects, now_utc
+from .finalize import ScanSummary, finalize, missing_shards, plan_path, valid_marker
+from .manifest import Manifest
 from .plan import (
     DEFAULT_SHARD_SIZE,
     BuildConfig,
@@ -37,11 +34,12 @@ Progress = Callable[[str, int, int], None]  # (stage, done, total)
 
 @dataclass
 class BuildResult:
-    manifest: Manifest
+    manifest: Manifest | None  # None: a slice finished but other slices' shard tasks have not
     seconds: float
     shards_run: int
     shards_reused: int
     up_to_date: bool
+    missing: list[str] = dataclasses.field(default_factory=list)  # unfinished shard tasks
 
 
 def make_options(src: Source, options: dict[str, Any] | None) -> SourceOptions:
@@ -118,21 +116,6 @@ def _check_resume(work: Path, config: BuildConfig, phash: str, n_shards: int) ->
     return True
 
 
-def _marker_valid(out: Path, marker_file: Path, phash: str) -> dict[str, Any] | None:
-    try:
-        marker = json.loads(marker_file.read_text())
-    except (OSError, ValueError):
-        return None
-    if marker.get("plan_hash") != phash:
-        return None
-    files = list(marker["files"]) + ([marker["reject_file"]] if marker["reject_file"] else [])
-    for f in files:
-        p = out / f["path"]
-        if not p.is_file() or p.stat().st_size != f["bytes"]:
-            return None
-    return marker
-
-
 def _select_splits(scans: list[ClipScan], splits: tuple[str, ...] | None) -> None:
     """Samples and rejects of unselected splits become skipped (`split_not_selected`)."""
     if not splits:
@@ -170,25 +153,25 @@ def _save_plan(
     phash: str,
     shards: list[ShardTask],
     scans: list[ClipScan],
+    summary: ScanSummary,
     *,
     write_plan: bool,
-) -> None:
-    """The scan's rejects (rewritten every run: deterministic and cheap) and, for a new build,
-    `plan.json`: config, hashes and the shard cut, for people and for resumes."""
+) -> dict[str, Any]:
+    """The scan's rejects (rewritten every run: deterministic and cheap) and the plan: config,
+    hashes, the shard cut and the scan summary, for people, resumes and `finalize`."""
     source = config.source
     work = out / "_work" / source
     work.mkdir(parents=True, exist_ok=True)
     scan_rejects = [r for s in scans for r in s.rejects]
     rel = f"_work/{source}/scan-rejects.parquet"
     write_table(out, rel, reject_rows(source, scan_rejects), "rejects")
-    if not write_plan:
-        return
     plan = {
         "source": source,
         "config": config.hashed(),
         "config_hash": config.hash,
         "plan_hash": phash,
         "shards": len(shards),
+        "scan": summary.to_dict(),
         "shard_tasks": [
             {
                 "name": s.name,
@@ -200,7 +183,9 @@ def _save_plan(
             for s in shards
         ],
     }
-    write_json_atomic(work / "plan.json", json.dumps(plan, indent=1))
+    if write_plan:  # identical content from every slice, written atomically
+        write_json_atomic(plan_path(out, source), json.dumps(plan, indent=1))
+    return plan
 
 
 def build(
@@ -216,11 +201,16 @@ def build(
     jpeg_quality: int = 95,
     max_side: int | None = None,
     options: dict[str, Any] | None = None,
+    num_shards: int | None = None,
+    shard_index: int | None = None,
     progress: Progress | None = None,
 ) -> BuildResult:
     """Build `source` from the raw release at `raw` into the corpus at `out`.
 
     Rerunning the same call resumes from the completion markers; `overwrite` starts clean.
+    With `num_shards`/`shard_index` only the shard tasks i with i % num_shards == shard_index
+    run (one slice of, say, a Slurm array); the slice that completes the set writes the
+    manifest, or `wisead-data finalize` does.
     """
     started = time.monotonic()
     src = get_source(source)
@@ -230,6 +220,7 @@ def build(
         raise UsageError(f"--jpeg-quality {jpeg_quality}: expected 1..100")
     if max_side is not None and max_side < 1:
         raise UsageError(f"--max-side {max_side}: expected a positive number of pixels")
+    _check_slice(num_shards, shard_index, overwrite)
     if limit is not None and limit < 0:
         raise UsageError(f"--limit {limit}: expected 0 or more")
     unknown_splits = sorted(set(splits or ()) - set(src.splits))
@@ -274,81 +265,51 @@ def build(
         if manifest.plan_hash == phash:
             return BuildResult(manifest, time.monotonic() - started, 0, len(shards), True)
 
-    _save_plan(out, config, phash, shards, scans, write_plan=not resuming)
+    summary = ScanSummary.of(src, scans)
+    plan = _save_plan(out, config, phash, shards, scans, summary, write_plan=not resuming)
     _remove_temp_files(out, source)
 
     ctx = ExecContext(source, raw, out, phash, jpeg_quality, max_side, config.hash)
-    markers: dict[str, dict[str, Any]] = {}
-    pending: list[ShardTask] = []
-    for shard in shards:
-        marker = _marker_valid(out, ctx.marker_path(shard.name), phash)
-        if marker is not None:
-            markers[shard.name] = marker
-        else:
-            pending.append(shard)
-    total_clips = len(clips)
-    done_clips = sum(len(s.clips) for s in shards if s.name in markers)
+    mine = [s for s in shards if num_shards is None or s.index % num_shards == shard_index]
+    pending = [s for s in mine if valid_marker(out, source, s.name, phash) is None]
+    total_clips = sum(len(s.clips) for s in mine)
+    done_clips = total_clips - sum(len(s.clips) for s in pending)
     if progress:
         progress("build", done_clips, total_clips)
 
     def on_done(shard: ShardTask, marker: dict[str, Any]) -> None:
         nonlocal done_clips
-        markers[shard.name] = marker
         done_clips += len(shard.clips)
         if progress:
             progress("build", done_clips, total_clips)
 
     run_local(pending, ctx, workers, on_done)
-    manifest = finalize(out, src, config, phash, scans, [markers[s.name] for s in shards])
-    return BuildResult(
-        manifest, time.monotonic() - started, len(pending), len(shards) - len(pending), False
-    )
+    markers, missing = missing_shards(out, plan)
+    seconds = time.monotonic() - started
+    if missing:
+        return BuildResult(None, seconds, len(pending), len(mine) - len(pending), False, missing)
+    manifest = finalize(out, plan, markers)
+    return BuildResult(manifest, seconds, len(pending), len(mine) - len(pending), False)
 
 
-def finalize(
-    out: Path,
-    src: Source,
-    config: BuildConfig,
-    phash: str,
-    scans: list[ClipScan],
-    markers: list[dict[str, Any]],
-) -> Manifest:
-    """Merge the shard markers into the manifest, written last and atomically."""
-    source = src.name
-    reject_parts = [out / "_work" / source / "scan-rejects.parquet"] + [
-        out / m["reject_file"]["path"] for m in markers if m["reject_file"]
-    ]
-    rejects_file = merge_rejects(out, source, reject_parts)
-    skipped: Counter[str] = Counter()
-    for s in scans:
-        skipped.update(s.skipped)
-    counts = build_counts(
-        records=sum(s.records for s in scans),
-        candidates=sum(s.candidates for s in scans),
-        markers=markers,
-        scan_rejects=Counter(r.reason for s in scans for r in s.rejects),
-        skipped=skipped,
-    )
-    used = {sp.template for s in scans if s.task for sp in s.task.samples}
-    templates = [t.manifest_entry() for t in load_templates(source).values() if t.ref in used]
-    shard_files = [f for m in markers for f in m["files"]]
-    shard_files.sort(key=lambda f: (f["table"], f["path"]))
-    shard_files.append(rejects_file.to_dict())
-    if pq.read_metadata(out / rejects_file.path).num_rows != counts.rejects_total:
-        raise RuntimeError("reject rows and reject counts differ (a pipeline bug)")
-    manifest = Manifest(
-        source=source,
-        created_at=now_utc(),
-        config=config.hashed(),
-        config_hash=config.hash,
-        plan_hash=phash,
-        templates=templates,
-        counts=counts,
-        shards=shard_files,
-        notes=src.notes(),
-    )
-    manifest.write(out / "manifests" / f"{source}.json")
-    return manifest
+def _check_slice(num_shards: int | None, shard_index: int | None, overwrite: bool) -> None:
+    if num_shards is None and shard_index is None:
+        return
+    if num_shards is None or shard_index is None:
+        raise UsageError(
+            "--num-shards and --shard-index go together, e.g. --num-shards 8 --shard-index 0 .. 7"
+        )
+    if num_shards < 1 or not 0 <= shard_index < num_shards:
+        raise UsageError(
+            f"--shard-index {shard_index}: expected 0 .. {num_shards - 1} "
+            f"for --num-shards {num_shards}"
+        )
+    if overwrite:
+        raise UsageError(
+            "--overwrite cannot go with --shard-index (a slice would delete the other slices' "
+            "output); remove the old build first (the source's samples/, frames/ and _work/ "
+            "folders, manifests/ and rejects/ files), then start the slices"
+        )
 
 
-__all__ = ["BuildResult", "build", "finalize", "sha256_json"]
+__all__ = ["BuildResult", "build", "sha256_json"]

@@ -143,9 +143,7 @@ class LingoQASource(Source):
         return present
 
     def notes(self) -> list[str]:
-        return [
-            f"{SUBSETS[s].input} absent: subset {s} not built" for s in self.missing_subsets
-        ]
+        return [f"{SUBSETS[s].input} absent: subset {s} not built" for s in self.missing_subsets]
 
     def scan(self, raw: Path, options: SourceOptions) -> Iterator[ClipScan]:
         """Check every present parquet's columns now, then yield clips subset by subset."""

@@ -23,6 +23,7 @@ def run_demo(out: Path, *, workers: int = 1, progress: Progress | None = None) -
         shutil.rmtree(raw, ignore_errors=True)
         generator(source)(raw, seed=0)
         result = build(source, raw, out, workers=workers, overwrite=True, progress=progress)
+        assert result.manifest is not None  # an unsliced build always finalizes
         c = result.manifest.counts
         lines.append(
             f"{source:<9} {c.samples_total:>8} {c.frames:>7} {c.rejects_total:>8} "
@@ -31,7 +32,7 @@ def run_demo(out: Path, *, workers: int = 1, progress: Progress | None = None) -
     glob = f"{out}/samples/*/*/*.parquet"
     lines.append(f"corpus at {out} ({time.monotonic() - started:.1f} s); query it with DuckDB:")
     lines.append(
-        f"  python -c \"import duckdb; duckdb.sql(\\\"SELECT source, task, split, count(*) "
+        f'  python -c "import duckdb; duckdb.sql(\\"SELECT source, task, split, count(*) '
         f"FROM read_parquet('{glob}') GROUP BY ALL ORDER BY ALL\\\").show()\""
     )
     return lines

@@ -1,0 +1,101 @@
+"""Sliced builds (`--num-shards N --shard-index I`, e.g. a Slurm array) and `finalize`."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from tests.conftest import manifest, rows
+from wisead_data.build.finalize import finalize_saved
+from wisead_data.build.pipeline import build
+from wisead_data.cli import app
+from wisead_data.errors import CorpusError, UsageError
+
+runner = CliRunner()
+
+
+def _same_build(a: Path, b: Path) -> None:
+    ma, mb = manifest(a, "drama"), manifest(b, "drama")
+    assert ma["shards"] == mb["shards"] and ma["counts"] == mb["counts"]
+    for table in ("samples", "frames", "rejects"):
+        assert rows(a, table, "drama") == rows(b, table, "drama")
+
+
+def test_slices_in_any_order_equal_one_build(drama_raw: Path, tmp_path: Path) -> None:
+    whole = tmp_path / "whole"
+    build("drama", drama_raw, whole, shard_size=1)
+    sliced = tmp_path / "sliced"
+    n_shards = json.loads((whole / "_work/drama/plan.json").read_text())["shards"]
+    results = [
+        build("drama", drama_raw, sliced, shard_size=1, num_shards=3, shard_index=i) for i in (2, 0)
+    ]
+    assert [r.manifest for r in results] == [None, None]
+    assert results[1].missing == [f"part-{i:05d}" for i in range(n_shards) if i % 3 == 1]
+    assert not (sliced / "manifests" / "drama.json").exists()
+    with pytest.raises(
+        CorpusError,
+        match=rf"drama: {len(results[1].missing)} of {n_shards} "
+        r"shard tasks have no completion marker \(part-00001",
+    ):
+        finalize_saved(sliced, "drama")
+    last = build("drama", drama_raw, sliced, shard_size=1, num_shards=3, shard_index=1)
+    assert last.manifest is not None  # the slice that completes the set writes the manifest
+    assert last.shards_run == len([i for i in range(n_shards) if i % 3 == 1])
+    _same_build(whole, sliced)
+    # finalize from what was saved (no rescan) gives the same manifest again
+    (sliced / "manifests" / "drama.json").unlink()
+    again = finalize_saved(sliced, "drama")
+    assert again.shards == last.manifest.shards and again.counts == last.manifest.counts
+
+
+def test_slice_options_are_checked(drama_raw: Path, tmp_path: Path) -> None:
+    with pytest.raises(UsageError, match="--num-shards and --shard-index go together"):
+        build("drama", drama_raw, tmp_path, num_shards=2)
+    with pytest.raises(UsageError, match=r"--shard-index 2: expected 0 \.\. 1 for --num-shards 2"):
+        build("drama", drama_raw, tmp_path, num_shards=2, shard_index=2)
+    with pytest.raises(UsageError, match="--overwrite cannot go with --shard-index"):
+        build("drama", drama_raw, tmp_path, num_shards=2, shard_index=0, overwrite=True)
+
+
+def test_cli_slice_and_finalize(drama_raw: Path, tmp_path: Path) -> None:
+    base = [
+        "build",
+        "drama",
+        "--raw",
+        str(drama_raw),
+        "--out",
+        str(tmp_path),
+        "--shard-size",
+        "1",
+        "--num-shards",
+        "2",
+    ]
+    result = runner.invoke(app, [*base, "--shard-index", "0"])
+    assert result.exit_code == 0
+    lines = result.stdout.splitlines()
+    assert lines[0].startswith("slice done: built ")
+    assert "shard task(s) of other slices unfinished (part-00001" in lines[1]
+    result = runner.invoke(app, ["finalize", "drama", "--out", str(tmp_path)])
+    assert result.exit_code == 1
+    assert result.stderr.startswith("Error: drama: ") and "no completion marker" in result.stderr
+    assert runner.invoke(app, [*base, "--shard-index", "1"]).exit_code == 0
+    (tmp_path / "manifests" / "drama.json").unlink()
+    result = runner.invoke(app, ["finalize", "drama", "--out", str(tmp_path)])
+    assert result.exit_code == 0
+    assert result.stdout.splitlines()[0] == "  input records 15, candidate samples 30"
+    assert result.stdout.splitlines()[-1] == (
+        f"drama: manifest written ({tmp_path / 'manifests' / 'drama.json'})"
+    )
+
+
+def test_finalize_without_a_plan(tmp_path: Path) -> None:
+    result = runner.invoke(app, ["finalize", "drama", "--out", str(tmp_path)])
+    assert result.exit_code == 1
+    assert result.stderr == (
+        f"Error: {tmp_path / '_work/drama/plan.json'}: no saved drama plan; run `wisead-data "
+        f"build drama --raw DIR --out {tmp_path}` (or its slices with --num-shards N "
+        "--shard-index I) first\n"
+    )
