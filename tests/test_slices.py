@@ -99,3 +99,30 @@ def test_finalize_without_a_plan(tmp_path: Path) -> None:
         f"build drama --raw DIR --out {tmp_path}` (or its slices with --num-shards N "
         "--shard-index I) first\n"
     )
+
+
+def test_seeded_sample_draw(drama_raw: Path, tmp_path: Path) -> None:
+    a = build("drama", drama_raw, tmp_path / "a", sample=6, seed=7)
+    b = build("drama", drama_raw, tmp_path / "b", sample=6, seed=7, workers=2, shard_size=1)
+    c = build("drama", drama_raw, tmp_path / "c", sample=6, seed=8)
+    assert a.manifest and b.manifest and c.manifest
+    drawn = a.manifest.sample
+    assert drawn is not None and (drawn["n"], drawn["seed"], len(drawn["ids"])) == (6, 7, 6)
+    assert drawn == b.manifest.sample and drawn["ids"] != c.manifest.sample["ids"]
+    assert drawn["ids"] == sorted(drawn["ids"])
+    built = {r["id"] for r in rows(tmp_path / "a", "samples", "drama")}
+    rejected = {r["sample_id"] for r in rows(tmp_path / "a", "rejects", "drama")}
+    # every drawn id was built or rejected at execution (a corrupt or missing GIF)
+    assert built <= set(drawn["ids"]) and set(drawn["ids"]) <= built | rejected
+    counts = a.manifest.counts
+    full = build("drama", drama_raw, tmp_path / "full").manifest
+    assert full is not None
+    scan_built = (
+        full.counts.samples_total
+        + full.counts.rejects.get("corrupt_video", 0)
+        + (full.counts.rejects.get("missing_video", 0))
+    )
+    assert counts.skipped == {"not_sampled": scan_built - 6}
+    assert counts.input == full.counts.input == 30
+    with pytest.raises(UsageError, match="--sample 0: expected a positive number of samples"):
+        build("drama", drama_raw, tmp_path / "d", sample=0)

@@ -80,6 +80,10 @@ def build(
     max_side: Annotated[
         int | None, typer.Option(help="Downscale frames to this longer side.")
     ] = None,
+    sample: Annotated[
+        int | None, typer.Option(help="Build a seeded draw of N samples (e.g. 500 for eval).")
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the --sample draw.")] = 0,
     num_shards: Annotated[
         int | None,
         typer.Option(help="Split the shard tasks into N slices (e.g. a Slurm array) ..."),
@@ -147,6 +151,8 @@ def build(
                 overwrite=not resume,
                 limit=limit,
                 splits=split,
+                sample=sample,
+                seed=seed,
                 shard_size=parse_size(shard_size),
                 jpeg_quality=jpeg_quality,
                 max_side=max_side,

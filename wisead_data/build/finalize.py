@@ -28,9 +28,10 @@ class ScanSummary:
     scan_rejects: dict[str, int]
     templates: list[dict[str, Any]]
     notes: list[str] = field(default_factory=list)
+    drawn: list[str] | None = None  # ids of a seeded --sample draw
 
     @classmethod
-    def of(cls, src: Source, scans: list[ClipScan]) -> ScanSummary:
+    def of(cls, src: Source, scans: list[ClipScan], drawn: list[str] | None) -> ScanSummary:
         skipped: Counter[str] = Counter()
         for s in scans:
             skipped.update(s.skipped)
@@ -43,6 +44,7 @@ class ScanSummary:
             scan_rejects=dict(sorted(Counter(r.reason for s in scans for r in s.rejects).items())),
             templates=[t.manifest_entry() for t in templates if t.ref in used],
             notes=src.notes(),
+            drawn=drawn,
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -104,6 +106,9 @@ def finalize(out: Path, plan: dict[str, Any], markers: list[dict[str, Any]]) -> 
         counts=counts,
         shards=shard_files,
         notes=summary.notes,
+        sample=None
+        if summary.drawn is None
+        else {"n": plan["config"]["sample"], "seed": plan["config"]["seed"], "ids": summary.drawn},
     )
     manifest.write(out / "manifests" / f"{source}.json")
     return manifest

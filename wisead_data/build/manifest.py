@@ -45,6 +45,7 @@ class Manifest:
     counts: Counts
     shards: list[dict[str, Any]]
     notes: list[str] = field(default_factory=list)
+    sample: dict[str, Any] | None = None  # a seeded draw: {n, seed, ids}
     wisead_data_version: str = __version__
     format_version: int = FORMAT_VERSION
 

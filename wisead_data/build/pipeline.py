@@ -13,7 +13,7 @@ from typing import Any
 
 from ..errors import RawLayoutError, ResumeError, UsageError
 from ..sources import get_source
-from ..sources.base import ClipScan, Reject, Source, SourceOptions
+from ..sources.base import ClipScan, Source, SourceOptions
 from .execute import ExecContext, reject_rows
 from .executors import run_local
 from .finalize import ScanSummary, finalize, missing_shards, plan_path, valid_marker
@@ -23,7 +23,9 @@ from .plan import (
     BuildConfig,
     ShardTask,
     cut_shards,
+    draw_sample,
     plan_hash,
+    select_splits,
     sha256_json,
     sort_and_limit,
 )
@@ -116,20 +118,6 @@ def _check_resume(work: Path, config: BuildConfig, phash: str, n_shards: int) ->
     return True
 
 
-def _select_splits(scans: list[ClipScan], splits: tuple[str, ...] | None) -> None:
-    """Samples and rejects of unselected splits become skipped (`split_not_selected`)."""
-    if not splits:
-        return
-    for scan in scans:
-        if scan.task is not None:
-            keep = [s for s in scan.task.samples if s.split in splits]
-            scan.skipped["split_not_selected"] += len(scan.task.samples) - len(keep)
-            scan.task.samples = keep
-        kept: list[Reject] = [r for r in scan.rejects if r.split is None or r.split in splits]
-        scan.skipped["split_not_selected"] += len(scan.rejects) - len(kept)
-        scan.rejects = kept
-
-
 def scan_source(
     src: Source,
     raw: Path,
@@ -143,7 +131,7 @@ def scan_source(
             f"release root (`wisead-data sources` shows the layout {src.name} expects)"
         )
     scans = sort_and_limit(list(src.scan(raw, options)), limit)
-    _select_splits(scans, splits)
+    select_splits(scans, splits)
     return scans
 
 
@@ -197,6 +185,8 @@ def build(
     overwrite: bool = False,
     limit: int | None = None,
     splits: tuple[str, ...] | list[str] | None = None,
+    sample: int | None = None,
+    seed: int = 0,
     shard_size: int = DEFAULT_SHARD_SIZE,
     jpeg_quality: int = 95,
     max_side: int | None = None,
@@ -221,6 +211,8 @@ def build(
     if max_side is not None and max_side < 1:
         raise UsageError(f"--max-side {max_side}: expected a positive number of pixels")
     _check_slice(num_shards, shard_index, overwrite)
+    if sample is not None and sample < 1:
+        raise UsageError(f"--sample {sample}: expected a positive number of samples")
     if limit is not None and limit < 0:
         raise UsageError(f"--limit {limit}: expected 0 or more")
     unknown_splits = sorted(set(splits or ()) - set(src.splits))
@@ -236,6 +228,8 @@ def build(
         max_side=max_side,
         limit=limit,
         splits=tuple(sorted(splits)) if splits else None,
+        sample=sample,
+        seed=seed,
         options=opts.to_dict(),
     )
     raw, out = Path(raw).resolve(), Path(out).resolve()
@@ -246,6 +240,7 @@ def build(
     if progress:
         progress("scan", 0, 0)
     scans = scan_source(src, raw, opts, limit, config.splits)
+    drawn = draw_sample(scans, sample, seed)
     if progress:
         progress("scan", len(scans), len(scans))
     clips = [s.task for s in scans if s.task is not None and s.task.samples]
@@ -265,7 +260,7 @@ def build(
         if manifest.plan_hash == phash:
             return BuildResult(manifest, time.monotonic() - started, 0, len(shards), True)
 
-    summary = ScanSummary.of(src, scans)
+    summary = ScanSummary.of(src, scans, drawn)
     plan = _save_plan(out, config, phash, shards, scans, summary, write_plan=not resuming)
     _remove_temp_files(out, source)
 

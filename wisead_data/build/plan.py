@@ -9,12 +9,13 @@ from __future__ import annotations
 
 import hashlib
 import json
+import random
 import re
 from dataclasses import dataclass, field
 from typing import Any
 
 from ..errors import UsageError
-from ..sources.base import ClipScan, ClipTask
+from ..sources.base import ClipScan, ClipTask, Reject
 
 DEFAULT_SHARD_SIZE = 256 * 1024**2
 _SIZE = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*([KMGT]?)(I?B)?\s*$", re.IGNORECASE)
@@ -45,6 +46,8 @@ class BuildConfig:
     max_side: int | None = None
     limit: int | None = None
     splits: tuple[str, ...] | None = None
+    sample: int | None = None  # a seeded subset of this many samples (e.g. a 500-sample eval set)
+    seed: int = 0
     options: dict[str, Any] = field(default_factory=dict)
 
     def hashed(self) -> dict[str, Any]:
@@ -55,6 +58,8 @@ class BuildConfig:
             "max_side": self.max_side,
             "limit": self.limit,
             "splits": list(self.splits) if self.splits else None,
+            "sample": self.sample,
+            "seed": self.seed,
             "options": self.options,
         }
 
@@ -116,3 +121,37 @@ def plan_hash(config_hash: str, shards: list[ShardTask], clips: list[ClipTask]) 
     for clip in clips:
         h.update(repr(clip).encode())
     return h.hexdigest()
+
+
+def select_splits(scans: list[ClipScan], splits: tuple[str, ...] | None) -> None:
+    """Samples and rejects of unselected splits become skipped (`split_not_selected`)."""
+    if not splits:
+        return
+    for scan in scans:
+        if scan.task is not None:
+            keep = [s for s in scan.task.samples if s.split in splits]
+            scan.skipped["split_not_selected"] += len(scan.task.samples) - len(keep)
+            scan.task.samples = keep
+        kept: list[Reject] = [r for r in scan.rejects if r.split is None or r.split in splits]
+        scan.skipped["split_not_selected"] += len(scan.rejects) - len(kept)
+        scan.rejects = kept
+
+
+def draw_sample(scans: list[ClipScan], n: int | None, seed: int) -> list[str] | None:
+    """Keep a seeded draw of `n` of the scanned samples (the rest: skipped `not_sampled`) and
+    return the drawn ids, sorted; None without a draw. Scan rejects stay rejects.
+
+    The draw depends only on the sorted candidate ids and the seed: not on file order, worker
+    count or executor. Samples that execution later rejects (say, a corrupt video) stay drawn
+    and show up as rejects, so a draw of 500 can build fewer; the manifest says which.
+    """
+    if n is None:
+        return None
+    ids = sorted(s.id for scan in scans if scan.task for s in scan.task.samples)
+    chosen = set(random.Random(seed).sample(ids, min(n, len(ids))))
+    for scan in scans:
+        if scan.task is not None:
+            keep = [s for s in scan.task.samples if s.id in chosen]
+            scan.skipped["not_sampled"] += len(scan.task.samples) - len(keep)
+            scan.task.samples = keep
+    return sorted(chosen)
