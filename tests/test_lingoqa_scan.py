@@ -376,3 +376,19 @@ def test_non_string_images_column(tmp_path: Path) -> None:
     scans = scan(tmp_path)
     assert [r.reason for r in rejects_of(scans)] == ["bad_record"]
     assert scans[0].task is None and scans[0].records == 1 and scans[0].candidates == 1
+
+
+def test_corrupt_row_group_is_one_error_naming_the_file(tmp_path: Path) -> None:
+    make_release(tmp_path)
+    path = tmp_path / "action" / "train.parquet"
+    table = pq.read_table(path)
+    pq.write_table(pa.concat_tables([table] * 500), path, row_group_size=500)
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2 : len(data) // 2 + 2000] = bytes(2000)  # a zeroed stretch mid-file
+    path.write_bytes(bytes(data))
+    with pytest.raises(AnnotationError) as err:
+        list(LingoQASource().scan(tmp_path, LingoQAOptions()))
+    message = str(err.value)
+    assert message.startswith(f"{path}: unreadable after row ")
+    assert message.endswith("; expected the LingoQA action parquet file: download it again")
+    assert "\n" not in message

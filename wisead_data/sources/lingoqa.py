@@ -197,7 +197,18 @@ def _read_rows(raw: Path, subset: Subset) -> Iterator[_Row]:
 
     record = 0
     cache: dict[tuple[Any, ...], _Paths] = {}  # the rows of a segment share their images
-    for batch in pq.ParquetFile(raw / subset.input).iter_batches(columns=list(COLUMNS)):
+    batches = pq.ParquetFile(raw / subset.input).iter_batches(columns=list(COLUMNS))
+    while True:
+        try:
+            batch = next(batches, None)
+        except (OSError, ValueError) as exc:  # pyarrow: a corrupt page or row group
+            raise AnnotationError(
+                f"{raw / subset.input}: unreadable after row {record} "
+                f"({' '.join(str(exc).split())}); expected the "
+                f"LingoQA {subset.name} parquet file: download it again"
+            ) from None
+        if batch is None:
+            break
         cols = {c: batch.column(c).to_pylist() for c in COLUMNS}
         for i in range(batch.num_rows):
             images, problem = _cached_frame_paths(raw, subset, cols["images"][i], cache)

@@ -29,10 +29,10 @@ def run_demo(out: Path, *, workers: int = 1, progress: Progress | None = None) -
             f"{source:<9} {c.samples_total:>8} {c.frames:>7} {c.rejects_total:>8} "
             f"{c.skipped_total:>8} {result.seconds:>8.1f}"
         )
-    glob = f"{out}/samples/*/*/*.parquet"
-    lines.append(f"corpus at {out} ({time.monotonic() - started:.1f} s); query it with DuckDB:")
+    lines.append(f"corpus at {out} ({time.monotonic() - started:.1f} s); next:")
+    lines.append(f"  wisead-data verify {out}")
     lines.append(
-        f'  python -c "import duckdb; duckdb.sql(\\"SELECT source, task, split, count(*) '
-        f"FROM read_parquet('{glob}') GROUP BY ALL ORDER BY ALL\\\").show()\""
+        f'  wisead-data query {out} "SELECT source, task, split, count(*) AS n FROM samples '
+        'GROUP BY ALL ORDER BY ALL"'
     )
     return lines
