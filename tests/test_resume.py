@@ -178,3 +178,14 @@ def test_foreign_output_without_plan_is_refused(drama_raw: Path, tmp_path: Path)
     (tmp_path / "samples" / "drama").mkdir(parents=True)
     with pytest.raises(ResumeError, match="without a saved plan .* --overwrite"):
         build("drama", drama_raw, tmp_path)
+
+
+def test_two_workers_from_a_script_read_on_stdin(drama_raw: Path, tmp_path: Path) -> None:
+    """`python - < build.py`: spawned workers must not try to re-run a `<stdin>` main script."""
+    script = (
+        "from wisead_data.build.pipeline import build\n"
+        f"r = build('drama', {str(drama_raw)!r}, {str(tmp_path)!r}, workers=2, shard_size=1)\n"
+        "print(r.manifest.counts.samples_total)\n"
+    )
+    done = subprocess.run([sys.executable, "-"], input=script, capture_output=True, text=True)
+    assert (done.returncode, done.stdout, done.stderr) == (0, "19\n", "")

@@ -5,10 +5,12 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from contextlib import contextmanager
 from typing import Any
 
 from .execute import ExecContext, run_shard
@@ -34,6 +36,24 @@ def _exit_with_parent(parent: int) -> None:
             os._exit(1)
 
 
+@contextmanager
+def _importable_main() -> Iterator[None]:
+    """Spawned workers re-run the parent's main script by its `__file__`; a script read from
+    stdin (`python - < build.py`) names `<stdin>`, which they cannot open. Such a `__file__` is
+    hidden while the workers start; workers need nothing from the script (`run_shard` is
+    importable)."""
+    main = sys.modules.get("__main__")
+    path = getattr(main, "__file__", None)
+    if main is None or path is None or os.path.isfile(path):
+        yield
+        return
+    del main.__file__
+    try:
+        yield
+    finally:
+        main.__file__ = path
+
+
 def longest_first(shards: list[ShardTask]) -> list[ShardTask]:
     return sorted(shards, key=lambda s: (-s.est_bytes, s.index))
 
@@ -45,7 +65,7 @@ def run_local(shards: list[ShardTask], ctx: ExecContext, workers: int, on_done: 
             on_done(shard, run_shard(shard, ctx))
         return
     spawn = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(
+    with _importable_main(), ProcessPoolExecutor(
         workers, mp_context=spawn, initializer=_init_worker, initargs=(os.getpid(),)
     ) as pool:
         queue = list(ordered)
