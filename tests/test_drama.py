@@ -84,6 +84,21 @@ def test_scan_maps_urls_of_both_folder_forms_to_clips(tmp_path: Path) -> None:
     assert scans[0].task.samples[1].answer == "Yield (to the van)"
 
 
+def test_urls_of_another_host_or_relative_paths_resolve(tmp_path: Path) -> None:
+    mirror = _rec("titan/clip_1_000001", "000001", "A van.", "Yield")
+    mirror["s3_fileUrl"] = "https://mirror.example/drama/combined/titan/clip_1_000001/frame.png"
+    mirror["s3_instructionReference"] = "combined/titan/clip_1_000001/movie.gif"
+    odd = _rec("titan/clip_2_000002", "000002", "A bus.", "Yield")
+    odd["s3_fileUrl"] = "https://elsewhere.example/frame_000002.png"
+    _write_tree(tmp_path, [mirror, odd], {})
+    scans = _scan(tmp_path)
+    assert scans[0].task.video.path == "combined/titan/clip_1_000001/movie.gif"
+    assert [(r.reason, r.detail) for r in scans[1].rejects] == [
+        ("bad_record", "s3_fileUrl 'https://elsewhere.example/frame_000002.png' has no "
+                       "'/data/drama/' part"),
+    ] * 2
+
+
 def test_scan_options_cut_suggestion_and_drop_no_risk(tmp_path: Path) -> None:
     records = [
         _rec("titan/clip_1_000001", "000001", "A van brakes.", "Yield (to the van)"),

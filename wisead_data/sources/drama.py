@@ -53,6 +53,8 @@ def url_to_path(url: Any, key: str) -> str:
     url = url.strip()
     if URL_MARKER in url:
         rel = url.split(URL_MARKER, 1)[1]
+    elif "/combined/" in url:  # another bucket or mirror: the release path starts at combined/
+        rel = "combined/" + url.split("/combined/", 1)[1]
     elif "://" in url:
         raise _BadRecord("bad_record", f"{key} {url!r} has no {URL_MARKER!r} part")
     else:
