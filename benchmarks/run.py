@@ -2,6 +2,7 @@
 
 1. JPEG pass-through vs decode + re-encode of the same files (LingoQA, CARLA rgb_front).
 2. One GIF decode for both DRAMA samples of a clip vs one decode per sample.
+   One video pass for all of its segments vs one pass per segment (BDD-X shape).
 3. A whole DRAMA build with 1 and with 2 workers (reported; the gain depends on the machine).
 
 Exits non-zero when a goal is missed.
@@ -63,19 +64,47 @@ def bench_gif_once(tmp: Path) -> tuple[str, float, float, float]:
         write_gif(path, 40)
         gifs.append(path)
 
+    def pick(n: int, fps: float | None) -> set[int]:
+        return set(fr.uniform_indices(0, n - 1))
+
     def once() -> None:
         for g in gifs:
-            clip = fr.decode_gif(g)
+            clip = fr.decode_gif(g, pick)
             for _ in range(2):
-                [clip.frames[i] for i in fr.uniform_indices(0, len(clip) - 1)]
+                [clip.frames[i] for i in fr.uniform_indices(0, clip.n - 1)]
 
     def per_sample() -> None:
         for g in gifs:
             for _ in range(2):
-                clip = fr.decode_gif(g)
-                [clip.frames[i] for i in fr.uniform_indices(0, len(clip) - 1)]
+                clip = fr.decode_gif(g, pick)
+                [clip.frames[i] for i in fr.uniform_indices(0, clip.n - 1)]
 
     return "GIF decoded once per clip (10 x 40 frames)", best_of(once), best_of(per_sample), 1.6
+
+
+def bench_video_once(tmp: Path) -> tuple[str, float, float, float]:
+    import cv2
+
+    path = tmp / "video.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (640, 360))
+    for i in range(600):  # 20 s at 30 fps
+        writer.write(np.ascontiguousarray(encode_frame(i, 640, 360)[:, :, ::-1]))
+    writer.release()
+    windows = [(2.0 * k, 2.0 * k + 1.5) for k in range(8)]  # 8 segments, as in BDD-X
+
+    def pick(w: tuple[float, float]) -> fr.Select:
+        def select(n: int, fps: float | None) -> set[int]:
+            rng = fr.window_range(w[0], w[1], fps or 30.0, n)
+            return set(fr.uniform_indices(*rng)) if rng else set()
+
+        return select
+
+    def union(n: int, fps: float | None) -> set[int]:
+        return set().union(*(pick(w)(n, fps) for w in windows))
+
+    once = best_of(lambda: fr.decode_video(path, union), 2)
+    per_segment = best_of(lambda: [fr.decode_video(path, pick(w)) for w in windows], 2)
+    return "video decoded once for 8 segments (600 frames)", once, per_segment, 4.0
 
 
 def bench_workers(tmp: Path) -> tuple[str, float, float, float]:
@@ -101,6 +130,7 @@ def main() -> int:
         for name, ours, base, goal in (
             bench_pass_through(),
             bench_gif_once(tmp),
+            bench_video_once(tmp),
             bench_workers(tmp),
         ):
             ratio = base / ours

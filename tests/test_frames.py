@@ -119,22 +119,74 @@ def test_empty_and_truncated_files_raise_frame_error() -> None:
         fr.image_file_frame(b"\x89PNG not really")
 
 
+def _all(n: int, fps: float | None) -> set[int]:
+    return set(range(n))
+
+
 @pytest.mark.parametrize("disposal", [1, 2])
 def test_gif_frames_composited_and_counted_by_decoding(tmp_path: Path, disposal: int) -> None:
     path = tmp_path / "movie.gif"
     write_gif(path, 17, disposal=disposal, duration=100)
-    clip = fr.decode_gif(path)
-    assert len(clip) == 17
-    assert [decode_frame(f) for f in clip.frames] == [(i, 0) for i in range(17)]
-    assert all(f.shape == (48, 64, 3) for f in clip.frames)
-    assert clip.times[:3] == [0.0, 0.1, 0.2]
+    clip = fr.decode_gif(path, _all)
+    assert clip.n == 17
+    assert [decode_frame(clip.frames[i]) for i in range(17)] == [(i, 0) for i in range(17)]
+    assert all(f.shape == (48, 64, 3) for f in clip.frames.values())
+    assert [clip.times[i] for i in range(3)] == [0.0, 0.1, 0.2]
+    some = fr.decode_gif(path, lambda n, fps: set(fr.uniform_indices(0, n - 1)))
+    assert sorted(some.frames) == [0, 4, 8, 12, 16]  # only the selected frames are kept
 
 
 def test_corrupt_gif_raises_frame_error(tmp_path: Path) -> None:
     path = tmp_path / "movie.gif"
     path.write_bytes(b"GIF89a broken")
     with pytest.raises(fr.FrameError, match="undecodable GIF"):
-        fr.decode_gif(path)
+        fr.decode_gif(path, _all)
+
+
+def _write_video(path: Path, n: int, fps: float = 30.0) -> None:
+    import cv2
+
+    fourcc = "MJPG" if path.suffix == ".avi" else "mp4v"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), fps, (128, 96))
+    assert writer.isOpened()
+    for i in range(n):
+        writer.write(np.ascontiguousarray(encode_frame(i, 128, 96)[:, :, ::-1]))
+    writer.release()
+
+
+@pytest.mark.parametrize("suffix", [".mp4", ".avi"])
+def test_video_keeps_only_selected_frames_in_one_pass(tmp_path: Path, suffix: str) -> None:
+    path = tmp_path / f"clip{suffix}"
+    _write_video(path, 50)
+    window = lambda n, fps: set(fr.uniform_indices(*fr.window_range(0.5, 1.2, fps, n)))  # noqa: E731
+    clip = fr.decode_video(path, window)
+    assert (clip.n, clip.fps, clip.passes) == (50, 30.0, 1)
+    assert sorted(clip.frames) == [15, 20, 26, 31, 36]
+    assert {i: decode_frame(f)[0] for i, f in clip.frames.items()} == {i: i for i in clip.frames}
+    assert clip.times[15] == 0.5
+
+
+def test_video_frame_count_comes_from_decoding(tmp_path: Path) -> None:
+    """A header that miscounts (here a hint of 80 or 20 for 50 frames) costs a second pass,
+    never a wrong frame: the indices come from the decoded count."""
+    path = tmp_path / "clip.avi"
+    _write_video(path, 50)
+    whole = lambda n, fps: set(fr.uniform_indices(0, n - 1))  # noqa: E731
+    for hint in (80, 20):
+        clip = fr.decode_video(path, whole, count_hint=hint)
+        assert (clip.n, clip.passes) == (50, 2)
+        assert sorted(clip.frames) == [0, 12, 25, 37, 49]
+        assert {decode_frame(f)[0] for f in clip.frames.values()} == {0, 12, 25, 37, 49}
+    assert fr.decode_video(path, whole, count_hint=50).passes == 1
+
+
+def test_broken_video_raises_frame_error(tmp_path: Path) -> None:
+    path = tmp_path / "clip.mp4"
+    path.write_bytes(b"\x00\x00\x00\x18ftypmp42 not a video")
+    with pytest.raises(fr.FrameError):
+        fr.decode_video(path, _all)
+    with pytest.raises(FileNotFoundError):
+        fr.decode_video(tmp_path / "none.mp4", _all)
 
 
 def test_encode_jpeg_quality_and_determinism() -> None:

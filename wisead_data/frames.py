@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import io
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -155,20 +155,31 @@ def image_file_frame(
 
 
 @dataclass
-class DecodedClip:
-    """Every decoded frame of a clip (RGB uint8), with start times in seconds when known."""
+class ClipFrames:
+    """The frames a clip's samples need, picked from one decode of the clip.
 
-    frames: list[np.ndarray]
-    times: list[float | None]
+    `n` is the frame count found by decoding (never container metadata); `frames` and `times`
+    hold only the selected indices, so memory is bounded by what the samples use.
+    """
+
+    n: int
     fps: float | None
+    frames: dict[int, np.ndarray]
+    times: dict[int, float | None]
+    passes: int = 1  # decoding passes over a video (2 only when its header miscounts frames)
 
-    def __len__(self) -> int:
-        return len(self.frames)
+
+# select(n, fps) -> the frame indices the samples need, for a clip of n frames at fps
+Select = Callable[[int, float | None], set[int]]
 
 
-def decode_gif(path: Path) -> DecodedClip:
-    """All frames of an animated GIF, each composited to full RGB (palette, transparency and
-    disposal honoured by Pillow's sequential seek), with times from the frame durations."""
+def decode_gif(path: Path, select: Select) -> ClipFrames:
+    """A GIF's selected frames, each composited to full RGB (palette, transparency and
+    disposal honoured by Pillow's sequential seek), times from the frame durations.
+
+    GIF clips are short (DRAMA: ~2 s at half resolution), so every frame is decoded and only
+    the selected ones kept.
+    """
     from PIL import Image, ImageSequence
 
     try:
@@ -183,42 +194,75 @@ def decode_gif(path: Path) -> DecodedClip:
                 times.append(None if clock is None else round(clock, 6))
                 duration: Any = frame.info.get("duration")
                 clock = None if (clock is None or not duration) else clock + duration / 1000.0
-    except FrameError:
-        raise
-    except FileNotFoundError:
+    except (FrameError, FileNotFoundError):
         raise
     except Exception as exc:
         raise FrameError(f"undecodable GIF ({type(exc).__name__}: {exc})") from None
     if not frames:
         raise FrameError("GIF has no frames")
-    return DecodedClip(frames, times, None)
+    keep = select(len(frames), None)
+    return ClipFrames(len(frames), None, {i: frames[i] for i in keep}, {i: times[i] for i in keep})
 
 
-def decode_video(path: Path) -> DecodedClip:
-    """All frames of a video file (OpenCV), counted by decoding, times from the stream."""
+def _video_pass(path: Path, wanted: set[int]) -> tuple[int, float | None, dict[int, np.ndarray]]:
+    """One sequential pass: every frame decoded (`grab`), only `wanted` ones converted."""
     import cv2
 
-    if not path.is_file():
-        raise FileNotFoundError(path)
     cap = cv2.VideoCapture(str(path))
     try:
         if not cap.isOpened():
             raise FrameError("undecodable video (OpenCV cannot open it)")
         fps = float(cap.get(cv2.CAP_PROP_FPS)) or None
-        frames: list[np.ndarray] = []
-        times: list[float | None] = []
-        while True:
-            ok, bgr = cap.read()
-            if not ok:
-                break
-            frames.append(np.ascontiguousarray(bgr[:, :, ::-1]))
-            times.append(len(times) / fps if fps else None)
+        got: dict[int, np.ndarray] = {}
+        n = 0
+        while cap.grab():
+            if n in wanted:
+                ok, bgr = cap.retrieve()
+                if not ok:
+                    raise FrameError(f"frame {n} could not be decoded")
+                got[n] = np.ascontiguousarray(bgr[:, :, ::-1])
+            n += 1
     finally:
         cap.release()
-    if not frames:
+    return n, fps, got
+
+
+def decode_video(path: Path, select: Select, count_hint: int | None = None) -> ClipFrames:
+    """A video's selected frames from (normally) one pass, counted by decoding.
+
+    The header's frame count (or `count_hint`) is only a guess used to pick frames on the
+    way; when decoding finds another count, the indices are recomputed from the decoded count
+    and a second pass fetches the frames the guess missed. Memory holds selected frames only.
+    """
+    import cv2
+
+    if not path.is_file():
+        raise FileNotFoundError(path)
+    if count_hint is None:
+        cap = cv2.VideoCapture(str(path))
+        count_hint = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) if cap.isOpened() else 0
+        fps_hint = float(cap.get(cv2.CAP_PROP_FPS)) or None
+        cap.release()
+    else:
+        fps_hint = None
+    guess = select(count_hint, fps_hint) if count_hint > 0 else set()
+    n, fps, got = _video_pass(path, guess)
+    if n == 0:
         raise FrameError("video has no decodable frames")
-    return DecodedClip(frames, times, fps)
+    final = select(n, fps)
+    passes = 1
+    if final - set(got):
+        _, _, more = _video_pass(path, final - set(got))
+        got.update(more)
+        passes = 2
+    return ClipFrames(
+        n,
+        fps,
+        {i: got[i] for i in final},
+        {i: (i / fps if fps else None) for i in final},
+        passes,
+    )
 
 
-def decode_clip(path: Path, kind: str) -> DecodedClip:
-    return decode_gif(path) if kind == "gif" else decode_video(path)
+def decode_clip(path: Path, kind: str, select: Select) -> ClipFrames:
+    return decode_gif(path, select) if kind == "gif" else decode_video(path, select)

@@ -142,13 +142,24 @@ def run_file_clip(clip: ClipTask, ctx: ExecContext) -> ClipOutput:
     return out
 
 
+def _sample_indices(s: SampleSpec, n: int, fps: float | None) -> list[int] | None:
+    """The 5 frame indices of a video sample in a clip of n decoded frames (None: bad window)."""
+    if s.window is None:
+        return fr.uniform_indices(0, n - 1)
+    rng = fr.window_range(s.window[0], s.window[1], fps or 0.0, n) if fps else None
+    return fr.uniform_indices(*rng) if rng else None
+
+
 def run_video_clip(clip: ClipTask, ctx: ExecContext) -> ClipOutput:
-    """A GIF or video clip: decoded once; every sample's frames picked from that one decode."""
+    """A GIF or video clip: decoded once for all its samples, only their frames kept."""
     assert clip.video is not None
     out = ClipOutput([], [], [])
-    path = ctx.raw / clip.video.path
+
+    def select(n: int, fps: float | None) -> set[int]:
+        return {i for s in clip.samples for i in (_sample_indices(s, n, fps) or ())}
+
     try:
-        decoded = fr.decode_clip(path, clip.video.kind)
+        decoded = fr.decode_clip(ctx.raw / clip.video.path, clip.video.kind, select)
     except FileNotFoundError:
         for s in clip.samples:
             out.rejects.append(_reject(clip, s, "missing_video", f"{clip.video.path}: not found"))
@@ -158,18 +169,16 @@ def run_video_clip(clip: ClipTask, ctx: ExecContext) -> ClipOutput:
             detail = f"{clip.video.path}: {_portable(exc, ctx.raw)}"
             out.rejects.append(_reject(clip, s, "corrupt_video", detail))
         return out
-    n = len(decoded)
     picks: list[tuple[SampleSpec, list[int]]] = []
     for s in clip.samples:
-        if s.window is None:
-            indices = fr.uniform_indices(0, n - 1)
-        else:
-            rng = fr.window_range(s.window[0], s.window[1], decoded.fps or 0.0, n)
-            if rng is None:
-                detail = f"window {s.window} s selects no frame of {n} at {decoded.fps} fps"
-                out.rejects.append(_reject(clip, s, "bad_time_range", detail))
-                continue
-            indices = fr.uniform_indices(*rng)
+        indices = _sample_indices(s, decoded.n, decoded.fps)
+        if indices is None:
+            detail = (
+                f"window {list(s.window or ())} s selects no frame of the {decoded.n} decoded "
+                f"at {decoded.fps} fps"
+            )
+            out.rejects.append(_reject(clip, s, "bad_time_range", detail))
+            continue
         picks.append((s, indices))
     needed = sorted({i for _, idx in picks for i in idx})
     for i in needed:
@@ -178,7 +187,8 @@ def run_video_clip(clip: ClipTask, ctx: ExecContext) -> ClipOutput:
         out.frames.append(_frame_row(ctx, clip.clip_id, i, decoded.times[i], enc))
     for s, indices in picks:
         times = [decoded.times[i] for i in indices]
-        out.samples.append(_sample_row(ctx, clip.clip_id, s, indices, times, {"decoded_frames": n}))
+        extra = {"decoded_frames": decoded.n}
+        out.samples.append(_sample_row(ctx, clip.clip_id, s, indices, times, extra))
     return out
 
 
