@@ -6,6 +6,7 @@ import os
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
+from enum import Enum
 from pathlib import Path
 from typing import Annotated
 
@@ -19,7 +20,14 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # plain help and plain `Error: ...` lines for usage errors
 )
+
+
+class Executor(str, Enum):
+    local = "local"
+    ray = "ray"
+
 
 RawOpt = Annotated[Path, typer.Option("--raw", help="Root folder of the raw release.")]
 OutOpt = Annotated[Path, typer.Option("--out", help="Corpus folder (created if missing).")]
@@ -75,6 +83,9 @@ def build(
     ] = None,
     limit: Annotated[int | None, typer.Option(help="Build only the first N clips.")] = None,
     workers: WorkersOpt = 1,
+    executor: Annotated[
+        Executor, typer.Option(help="local: a process pool; ray: Ray tasks (RAY_ADDRESS).")
+    ] = Executor.local,
     shard_size: Annotated[str, typer.Option(help="Target output bytes per shard task.")] = "256MB",
     jpeg_quality: Annotated[int, typer.Option(help="JPEG quality of encoded frames.")] = 95,
     max_side: Annotated[
@@ -148,6 +159,7 @@ def build(
                 raw,
                 out,
                 workers=workers,
+                executor=executor.value,
                 overwrite=not resume,
                 limit=limit,
                 splits=split,

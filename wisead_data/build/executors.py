@@ -1,5 +1,6 @@
-"""Run shard tasks: in this process (1 worker) or a local process pool (one decode thread
-each). Tasks run longest first; the output never depends on the worker count."""
+"""Run shard tasks: in this process (1 worker), a local process pool (one decode thread each)
+or as Ray tasks. The same `run_shard` runs everywhere; tasks run longest first; the output
+never depends on the worker count or the executor."""
 
 from __future__ import annotations
 
@@ -65,9 +66,12 @@ def run_local(shards: list[ShardTask], ctx: ExecContext, workers: int, on_done: 
             on_done(shard, run_shard(shard, ctx))
         return
     spawn = multiprocessing.get_context("spawn")
-    with _importable_main(), ProcessPoolExecutor(
-        workers, mp_context=spawn, initializer=_init_worker, initargs=(os.getpid(),)
-    ) as pool:
+    with (
+        _importable_main(),
+        ProcessPoolExecutor(
+            workers, mp_context=spawn, initializer=_init_worker, initargs=(os.getpid(),)
+        ) as pool,
+    ):
         queue = list(ordered)
         running: dict[Any, ShardTask] = {}
         try:
@@ -83,3 +87,52 @@ def run_local(shards: list[ShardTask], ctx: ExecContext, workers: int, on_done: 
             for fut in running:
                 fut.cancel()
             raise
+
+
+def run_ray(shards: list[ShardTask], ctx: ExecContext, workers: int, on_done: OnDone) -> None:
+    """Shard tasks as Ray tasks (one CPU each), on the cluster of `RAY_ADDRESS` or, without
+    one, on a local Ray instance of `workers` CPUs. Raw and corpus paths must be visible to
+    every node (a shared file system)."""
+    try:
+        import ray
+    except ImportError:
+        from ..errors import UsageError
+
+        raise UsageError(
+            "--executor ray needs Ray, which is not installed; install it with "
+            "pip install 'wisead-data[ray]', or use --executor local"
+        ) from None
+    started_here = not ray.is_initialized()
+    if started_here:
+        address = os.environ.get("RAY_ADDRESS") or None
+        ray.init(
+            address=address,
+            num_cpus=None if address else workers,
+            include_dashboard=False,
+            log_to_driver=False,
+        )
+    try:
+        remote = ray.remote(num_cpus=1, max_retries=2)(_ray_shard)
+        queue = longest_first(shards)
+        running: dict[Any, ShardTask] = {}
+        limit = 2 * max(workers, int(ray.cluster_resources().get("CPU", workers)))
+        while queue or running:
+            while queue and len(running) < limit:  # bounded: the object store stays small
+                shard = queue.pop(0)
+                running[remote.remote(shard, ctx)] = shard
+            done, _ = ray.wait(list(running), num_returns=1)
+            for ref in done:
+                on_done(running.pop(ref), ray.get(ref))
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+def _ray_shard(shard: ShardTask, ctx: ExecContext) -> dict[str, Any]:
+    import cv2
+
+    cv2.setNumThreads(1)
+    return run_shard(shard, ctx)
+
+
+EXECUTORS = {"local": run_local, "ray": run_ray}

@@ -15,7 +15,7 @@ from ..errors import RawLayoutError, ResumeError, UsageError
 from ..sources import get_source
 from ..sources.base import ClipScan, Source, SourceOptions
 from .execute import ExecContext, reject_rows
-from .executors import run_local
+from .executors import EXECUTORS
 from .finalize import ScanSummary, finalize, missing_shards, plan_path, valid_marker
 from .manifest import Manifest
 from .plan import (
@@ -182,6 +182,7 @@ def build(
     out: Path,
     *,
     workers: int = 1,
+    executor: str = "local",
     overwrite: bool = False,
     limit: int | None = None,
     splits: tuple[str, ...] | list[str] | None = None,
@@ -206,6 +207,8 @@ def build(
     src = get_source(source)
     if workers < 1:
         raise UsageError(f"--workers {workers}: expected 1 or more")
+    if executor not in EXECUTORS:
+        raise UsageError(f"--executor {executor}: expected one of {', '.join(EXECUTORS)}")
     if not 1 <= jpeg_quality <= 100:
         raise UsageError(f"--jpeg-quality {jpeg_quality}: expected 1..100")
     if max_side is not None and max_side < 1:
@@ -278,7 +281,7 @@ def build(
         if progress:
             progress("build", done_clips, total_clips)
 
-    run_local(pending, ctx, workers, on_done)
+    EXECUTORS[executor](pending, ctx, workers, on_done)
     markers, missing = missing_shards(out, plan)
     seconds = time.monotonic() - started
     if missing:
