@@ -126,3 +126,77 @@ def test_seeded_sample_draw(drama_raw: Path, tmp_path: Path) -> None:
     assert counts.input == full.counts.input == 30
     with pytest.raises(UsageError, match="--sample 0: expected a positive number of samples"):
         build("drama", drama_raw, tmp_path / "d", sample=0)
+
+
+def test_only_temp_files_of_dead_writers_on_this_host_are_stale(tmp_path: Path) -> None:
+    import os
+    import subprocess
+    import sys
+
+    from wisead_data.build.shards import _HOST, stale_temp_files, temp_path
+
+    dead = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.strip()
+    mine = temp_path(tmp_path / "part-00000.parquet")
+    assert mine.name == f".part-00000.parquet.{_HOST}.{os.getpid()}.tmp"
+    killed = tmp_path / "sub" / f".part-00001.parquet.{_HOST}.{dead}.tmp"
+    remote = tmp_path / f".part-00002.parquet.otherhost.{dead}.tmp"
+    for p in (mine, killed, remote):
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_bytes(b"")
+    assert stale_temp_files(tmp_path) == [killed]
+
+
+def test_concurrent_slices_equal_one_build(drama_raw: Path, tmp_path: Path) -> None:
+    """A Slurm array: all slices start at once, each slowed down so that they overlap."""
+    import os
+    import subprocess
+    import sys
+
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "sitecustomize.py").write_text(
+        "import time\nimport wisead_data.build.execute as ex\n_orig = ex.run_clip\n"
+        "def _slow(clip, ctx):\n    time.sleep(0.05)\n    return _orig(clip, ctx)\n"
+        "ex.run_clip = _slow\n"
+    )
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(site), *sys.path]))
+    out = tmp_path / "sliced"
+    procs = [
+        subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "wisead_data",
+                "build",
+                "drama",
+                "--raw",
+                str(drama_raw),
+                "--out",
+                str(out),
+                "--shard-size",
+                "1",
+                "--num-shards",
+                "3",
+                "--shard-index",
+                str(i),
+                "-q",
+            ],
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for i in range(3)
+    ]
+    results = [p.communicate(timeout=120) + (p.returncode,) for p in procs]
+    assert [r[2] for r in results] == [0, 0, 0], [r[1] for r in results]
+    assert any(r[0].startswith("drama: built") for r in results)  # someone finalized
+    whole = tmp_path / "whole"
+    build("drama", drama_raw, whole, shard_size=1)
+    _same_build(whole, out)
+    assert not list(out.rglob("*.tmp"))

@@ -29,7 +29,7 @@ from .plan import (
     sha256_json,
     sort_and_limit,
 )
-from .shards import write_json_atomic, write_table
+from .shards import stale_temp_files, write_json_atomic, write_table
 
 Progress = Callable[[str, int, int], None]  # (stage, done, total)
 
@@ -68,10 +68,10 @@ def clean_source(out: Path, source: str) -> None:
 
 
 def _remove_temp_files(out: Path, source: str) -> None:
+    """Temporary files of killed writers; never those of a slice still running."""
     for folder in (out / "samples" / source, out / "frames" / source, out / "_work" / source):
-        if folder.is_dir():
-            for tmp in folder.rglob(".*.tmp"):
-                tmp.unlink(missing_ok=True)
+        for tmp in stale_temp_files(folder):
+            tmp.unlink(missing_ok=True)
 
 
 def _has_output(out: Path, source: str) -> bool:
@@ -252,7 +252,12 @@ def build(
     if overwrite:  # only now: a failed scan (say, a mistyped --raw) leaves the old build intact
         clean_source(out, source)
     resuming = _check_resume(work, config, phash, len(shards))
-    if not resuming and _has_output(out, source):
+    # output but no plan: a foreign build, unless a concurrent slice saved the plan meanwhile
+    if (
+        not resuming
+        and _has_output(out, source)
+        and not _check_resume(work, config, phash, len(shards))
+    ):
         raise ResumeError(
             f"{out} already holds {source} output without a saved plan (an older or foreign "
             "build); rerun with --overwrite to replace it"

@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import io
 import os
+import socket
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -59,8 +60,38 @@ class _HashingFile(io.RawIOBase):
         super().close()
 
 
+_HOST = socket.gethostname().replace(".", "_") or "host"
+
+
 def temp_path(final: Path) -> Path:
-    return final.with_name(f".{final.name}.{os.getpid()}.tmp")
+    """`.<name>.<host>.<pid>.tmp` beside `final`: unique per writer, so concurrent writers
+    (slices of a build, on one or several hosts) never share a temporary file."""
+    return final.with_name(f".{final.name}.{_HOST}.{os.getpid()}.tmp")
+
+
+def stale_temp_files(folder: Path) -> list[Path]:
+    """Temporary files under `folder` left by dead writers of this host (a killed build).
+    Files of live writers, or of other hosts (whose processes cannot be seen), are kept."""
+    stale = []
+    for tmp in folder.rglob(".*.tmp") if folder.is_dir() else []:
+        parts = tmp.name.rsplit(".", 3)  # [".<name>", host, pid, "tmp"]
+        if len(parts) != 4 or parts[1] != _HOST or not parts[2].isdigit():
+            continue
+        if not _alive(int(parts[2])):
+            stale.append(tmp)
+    return stale
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 class ParquetSink:
