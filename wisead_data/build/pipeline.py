@@ -252,12 +252,10 @@ def build(
     if overwrite:  # only now: a failed scan (say, a mistyped --raw) leaves the old build intact
         clean_source(out, source)
     resuming = _check_resume(work, config, phash, len(shards))
-    # output but no plan: a foreign build, unless a concurrent slice saved the plan meanwhile
-    if (
-        not resuming
-        and _has_output(out, source)
-        and not _check_resume(work, config, phash, len(shards))
-    ):
+    if not resuming and _has_output(out, source):
+        # output but no plan: a foreign build, unless a concurrent slice saved the plan meanwhile
+        resuming = _check_resume(work, config, phash, len(shards))
+    if not resuming and _has_output(out, source):
         raise ResumeError(
             f"{out} already holds {source} output without a saved plan (an older or foreign "
             "build); rerun with --overwrite to replace it"
