@@ -158,3 +158,61 @@ def test_verify_reports_unfinished_builds_and_empty_corpora(corpus: Path, tmp_pa
         f"Error: {tmp_path / 'nope'}: corpus folder not found; expected the "
         "--out folder of `wisead-data build`\n",
     )
+
+
+def _edit_manifest(corpus: Path, edit) -> None:  # type: ignore[no-untyped-def]
+    path = corpus / "manifests" / "drama.json"
+    m = json.loads(path.read_text())
+    edit(m)
+    path.write_text(json.dumps(m))
+
+
+def test_verify_finds_edited_reject_counts_and_config(corpus: Path) -> None:
+    def more_rejects(m: dict) -> None:  # totals still add up: only the rejects file can tell
+        m["counts"]["rejects"]["no_answer"] += 1
+        m["counts"]["rejects_total"] += 1
+        m["counts"]["input"] += 1
+        m["config"]["jpeg_quality"] = 90
+
+    _edit_manifest(corpus, more_rejects)
+    (corpus / "rejects" / "drama-old.parquet").write_bytes(b"")
+    code, out, _ = _run("verify", str(corpus))
+    assert code == 1
+    assert out.splitlines()[1:] == [
+        "  config does not match config_hash (the manifest was edited)",
+        "  rejects/drama-old.parquet: not listed in the manifest (a stray file)",
+    ]
+    (corpus / "rejects" / "drama-old.parquet").unlink()
+
+    def config_back(m: dict) -> None:
+        m["config"]["jpeg_quality"] = 95
+
+    _edit_manifest(corpus, config_back)
+    code, out, _ = _run("verify", str(corpus))
+    assert code == 1
+    assert out.splitlines()[1].startswith("  rejects by reason {'bad_record': 2, ")
+    assert "differ from the manifest" in out and "'no_answer': 4" in out
+
+
+def test_verify_survives_a_malformed_shard_entry(corpus: Path) -> None:
+    def damage(m: dict) -> None:
+        del m["shards"][0]["sha256"]
+        m["shards"][1]["table"] = "bogus"
+
+    _edit_manifest(corpus, damage)
+    code, out, _ = _run("verify", str(corpus))
+    assert code == 1
+    lines = out.splitlines()[1:]
+    assert "  manifest shards[0] lacks sha256; rebuild the source" in lines
+    assert "  manifest shards[1] has table 'bogus'; rebuild the source" in lines
+
+
+def test_query_on_a_damaged_corpus_is_one_line(corpus: Path) -> None:
+    (corpus / "frames" / "drama" / "part-00000.parquet").unlink()
+    code, _, err = _run("query", str(corpus), "SELECT count(*) FROM frames")
+    assert code == 1
+    assert err.startswith(f"Error: {corpus}: a corpus file cannot be read (")
+    assert err.endswith(
+        f"run `wisead-data verify {corpus}` to see which, then rebuild that source\n"
+    )
+    assert err.count("\n") == 1

@@ -94,8 +94,10 @@ def test_urls_of_another_host_or_relative_paths_resolve(tmp_path: Path) -> None:
     scans = _scan(tmp_path)
     assert scans[0].task.video.path == "combined/titan/clip_1_000001/movie.gif"
     assert [(r.reason, r.detail) for r in scans[1].rejects] == [
-        ("bad_record", "s3_fileUrl 'https://elsewhere.example/frame_000002.png' has no "
-                       "'/data/drama/' part"),
+        (
+            "bad_record",
+            "s3_fileUrl 'https://elsewhere.example/frame_000002.png' has no '/data/drama/' part",
+        ),
     ] * 2
 
 

@@ -174,6 +174,24 @@ def test_changed_release_is_refused(tmp_path: Path) -> None:
         build("drama", raw, tmp_path / "corpus")
 
 
+def test_a_release_changed_only_in_rejected_records_is_refused(tmp_path: Path) -> None:
+    """A new record that the scan rejects changes no clip task, but it changes the counts."""
+    raw = tmp_path / "raw"
+    make_release(raw, extra_clips=0)
+    build("drama", raw, tmp_path / "corpus")
+    records = json.loads((raw / "integrated_output_v2.json").read_text())
+    records.append({"s3_fileUrl": "x"})  # bad_record: missing keys
+    (raw / "integrated_output_v2.json").write_text(json.dumps(records))
+    with pytest.raises(ResumeError, match="raw drama release differs"):
+        build("drama", raw, tmp_path / "corpus")
+
+
+def test_seed_without_sample_is_not_config(drama_raw: Path, tmp_path: Path) -> None:
+    first = build("drama", drama_raw, tmp_path)
+    again = build("drama", drama_raw, tmp_path, seed=1)  # no draw: the seed changes nothing
+    assert again.up_to_date and again.manifest.config_hash == first.manifest.config_hash
+
+
 def test_foreign_output_without_plan_is_refused(drama_raw: Path, tmp_path: Path) -> None:
     (tmp_path / "samples" / "drama").mkdir(parents=True)
     with pytest.raises(ResumeError, match="without a saved plan .* --overwrite"):

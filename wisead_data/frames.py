@@ -204,6 +204,11 @@ def decode_gif(path: Path, select: Select) -> ClipFrames:
     return ClipFrames(len(frames), None, {i: frames[i] for i in keep}, {i: times[i] for i in keep})
 
 
+def _finite_fps(value: float) -> float | None:
+    """The stream's frame rate, or None when the container gives none (0, NaN, inf)."""
+    return float(value) if math.isfinite(value) and value > 0 else None
+
+
 def _video_pass(path: Path, wanted: set[int]) -> tuple[int, float | None, dict[int, np.ndarray]]:
     """One sequential pass: every frame decoded (`grab`), only `wanted` ones converted."""
     import cv2
@@ -212,7 +217,7 @@ def _video_pass(path: Path, wanted: set[int]) -> tuple[int, float | None, dict[i
     try:
         if not cap.isOpened():
             raise FrameError("undecodable video (OpenCV cannot open it)")
-        fps = float(cap.get(cv2.CAP_PROP_FPS)) or None
+        fps = _finite_fps(cap.get(cv2.CAP_PROP_FPS))
         got: dict[int, np.ndarray] = {}
         n = 0
         while cap.grab():
@@ -222,6 +227,8 @@ def _video_pass(path: Path, wanted: set[int]) -> tuple[int, float | None, dict[i
                     raise FrameError(f"frame {n} could not be decoded")
                 got[n] = np.ascontiguousarray(bgr[:, :, ::-1])
             n += 1
+    except cv2.error as exc:
+        raise FrameError(f"undecodable video ({' '.join(str(exc).split())[:120]})") from None
     finally:
         cap.release()
     return n, fps, got
@@ -240,8 +247,9 @@ def decode_video(path: Path, select: Select, count_hint: int | None = None) -> C
         raise FileNotFoundError(path)
     if count_hint is None:
         cap = cv2.VideoCapture(str(path))
-        count_hint = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) if cap.isOpened() else 0
-        fps_hint = float(cap.get(cv2.CAP_PROP_FPS)) or None
+        frames_hint = cap.get(cv2.CAP_PROP_FRAME_COUNT) if cap.isOpened() else 0.0
+        count_hint = int(frames_hint) if math.isfinite(frames_hint) and frames_hint > 0 else 0
+        fps_hint = _finite_fps(cap.get(cv2.CAP_PROP_FPS)) if cap.isOpened() else None
         cap.release()
     else:
         fps_hint = None
@@ -255,6 +263,9 @@ def decode_video(path: Path, select: Select, count_hint: int | None = None) -> C
         _, _, more = _video_pass(path, final - set(got))
         got.update(more)
         passes = 2
+        lost = sorted(final - set(got))
+        if lost:  # the second pass decoded fewer frames than the first
+            raise FrameError(f"frames {lost[:5]} decoded once but not twice (unstable file)")
     return ClipFrames(
         n,
         fps,

@@ -104,13 +104,7 @@ def run_ray(shards: list[ShardTask], ctx: ExecContext, workers: int, on_done: On
         ) from None
     started_here = not ray.is_initialized()
     if started_here:
-        address = os.environ.get("RAY_ADDRESS") or None
-        ray.init(
-            address=address,
-            num_cpus=None if address else workers,
-            include_dashboard=False,
-            log_to_driver=False,
-        )
+        _ray_init(ray, os.environ.get("RAY_ADDRESS") or None, workers)
     try:
         remote = ray.remote(num_cpus=1, max_retries=2)(_ray_shard)
         queue = longest_first(shards)
@@ -126,6 +120,30 @@ def run_ray(shards: list[ShardTask], ctx: ExecContext, workers: int, on_done: On
     finally:
         if started_here:
             ray.shutdown()
+
+
+def _ray_init(ray: Any, address: str | None, workers: int) -> None:
+    """Connect to the cluster at `address`, or start a private local Ray of `workers` CPUs
+    ("local": never an unrelated cluster this node happens to know of)."""
+    import logging
+
+    from ..errors import UsageError
+
+    try:
+        ray.init(
+            address=address or "local",
+            num_cpus=None if address else workers,
+            include_dashboard=False,
+            log_to_driver=False,
+            logging_level=logging.WARNING,
+        )
+    except (ConnectionError, ValueError, RuntimeError, TimeoutError) as exc:
+        where = f"the Ray cluster at RAY_ADDRESS={address}" if address else "a local Ray"
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise UsageError(
+            f"--executor ray could not start or reach {where} ({first}); check the address "
+            "(`ray status`), or unset RAY_ADDRESS for a local run"
+        ) from None
 
 
 def _ray_shard(shard: ShardTask, ctx: ExecContext) -> dict[str, Any]:

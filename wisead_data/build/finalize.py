@@ -82,7 +82,6 @@ def finalize(out: Path, plan: dict[str, Any], markers: list[dict[str, Any]]) -> 
     reject_parts = [out / "_work" / source / "scan-rejects.parquet"] + [
         out / m["reject_file"]["path"] for m in markers if m["reject_file"]
     ]
-    rejects_file = merge_rejects(out, source, reject_parts)
     counts = build_counts(
         records=summary.records,
         candidates=summary.candidates,
@@ -90,12 +89,18 @@ def finalize(out: Path, plan: dict[str, Any], markers: list[dict[str, Any]]) -> 
         scan_rejects=Counter(summary.scan_rejects),
         skipped=Counter(summary.skipped),
     )
+    rows = sum(pq.read_metadata(p).num_rows for p in reject_parts if p.exists())
+    if rows != counts.rejects_total:  # checked before anything is written
+        raise CorpusError(
+            f"{source}: the saved reject rows ({rows}) and the plan's counts "
+            f"({counts.rejects_total}) differ: the work folder mixes two builds; rebuild with "
+            "--overwrite"
+        )
+    rejects_file = merge_rejects(out, source, reject_parts)
     shard_files = sorted(
         (f for m in markers for f in m["files"]), key=lambda f: (f["table"], f["path"])
     )
     shard_files.append(rejects_file.to_dict())
-    if pq.read_metadata(out / rejects_file.path).num_rows != counts.rejects_total:
-        raise RuntimeError("reject rows and reject counts differ (a pipeline bug)")
     manifest = Manifest(
         source=source,
         created_at=now_utc(),

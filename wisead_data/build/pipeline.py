@@ -69,7 +69,8 @@ def clean_source(out: Path, source: str) -> None:
 
 def _remove_temp_files(out: Path, source: str) -> None:
     """Temporary files of killed writers; never those of a slice still running."""
-    for folder in (out / "samples" / source, out / "frames" / source, out / "_work" / source):
+    folders = [out / t / source for t in ("samples", "frames", "_work")]
+    for folder in [*folders, out / "rejects", out / "manifests"]:
         for tmp in stale_temp_files(folder):
             tmp.unlink(missing_ok=True)
 
@@ -248,7 +249,8 @@ def build(
         progress("scan", len(scans), len(scans))
     clips = [s.task for s in scans if s.task is not None and s.task.samples]
     shards = cut_shards(clips, shard_size)
-    phash = plan_hash(config.hash, shards, clips)
+    summary = ScanSummary.of(src, scans, drawn)
+    phash = plan_hash(config.hash, shards, scans, summary.to_dict())
     if overwrite:  # only now: a failed scan (say, a mistyped --raw) leaves the old build intact
         clean_source(out, source)
     resuming = _check_resume(work, config, phash, len(shards))
@@ -266,7 +268,6 @@ def build(
         if manifest.plan_hash == phash:
             return BuildResult(manifest, time.monotonic() - started, 0, len(shards), True)
 
-    summary = ScanSummary.of(src, scans, drawn)
     plan = _save_plan(out, config, phash, shards, scans, summary, write_plan=not resuming)
     _remove_temp_files(out, source)
 

@@ -59,7 +59,7 @@ class BuildConfig:
             "limit": self.limit,
             "splits": list(self.splits) if self.splits else None,
             "sample": self.sample,
-            "seed": self.seed,
+            "seed": self.seed if self.sample is not None else None,  # only a draw uses it
             "options": self.options,
         }
 
@@ -113,13 +113,17 @@ def sort_and_limit(scans: list[ClipScan], limit: int | None) -> list[ClipScan]:
     return scans[:limit] if limit is not None else scans
 
 
-def plan_hash(config_hash: str, shards: list[ShardTask], clips: list[ClipTask]) -> str:
-    """Hash of the config, the shard cut and every clip task's content (frames, samples)."""
+def plan_hash(
+    config_hash: str, shards: list[ShardTask], scans: list[ClipScan], summary: dict[str, Any]
+) -> str:
+    """Hash of the config, the shard cut, every clip's content (frames, samples, rejects,
+    skips) and the scan summary: any change of the raw release's annotations changes it."""
     h = hashlib.sha256(config_hash.encode())
     for shard in shards:
         h.update(f"|{shard.name}:{len(shard.clips)}".encode())
-    for clip in clips:
-        h.update(repr(clip).encode())
+    for scan in scans:
+        h.update(repr(scan).encode())
+    h.update(sha256_json(summary).encode())
     return h.hexdigest()
 
 

@@ -87,9 +87,16 @@ def run_query(corpus: Corpus, sql: str) -> tuple[list[str], list[tuple[Any, ...]
     """(column names, rows) of `sql` over the corpus views."""
     import duckdb
 
-    from ..errors import UsageError
+    from ..errors import CorpusError, UsageError
 
-    con = connect(corpus)
+    try:
+        con = connect(corpus)
+    except duckdb.Error as exc:  # a listed file missing or damaged
+        first = str(exc).strip().splitlines()[0]
+        raise CorpusError(
+            f"{corpus.root}: a corpus file cannot be read ({first}); run `wisead-data verify "
+            f"{corpus.root}` to see which, then rebuild that source"
+        ) from None
     try:
         rel = con.sql(sql)
         if rel is None:

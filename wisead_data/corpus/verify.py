@@ -36,10 +36,18 @@ def _check_manifest_schema(path: Path, report: SourceReport) -> None:
         report.problems.append(f"{path.name}: does not follow manifest.schema.json: {exc.message}")
 
 
+_SHARD_KEYS = ("path", "table", "rows", "bytes", "sha256")
+
+
 def _check_files(corpus: Corpus, shards: list[dict[str, Any]], report: SourceReport) -> None:
     import pyarrow.parquet as pq
 
-    for shard in shards:
+    for k, shard in enumerate(shards):
+        missing = [key for key in _SHARD_KEYS if key not in shard]
+        if missing or shard["table"] not in TABLES:
+            what = f"lacks {', '.join(missing)}" if missing else f"has table {shard['table']!r}"
+            report.problems.append(f"manifest shards[{k}] {what}; rebuild the source")
+            continue
         path = corpus.root / shard["path"]
         if not path.is_file():
             report.problems.append(f"{shard['path']}: listed in the manifest but missing")
@@ -63,12 +71,38 @@ def _check_files(corpus: Corpus, shards: list[dict[str, Any]], report: SourceRep
 
 
 def _check_strays(corpus: Corpus, source: str, listed: set[str], report: SourceReport) -> None:
-    for table in ("samples", "frames"):
-        folder = corpus.root / table / source
-        for path in sorted(folder.rglob("*.parquet")) if folder.is_dir() else []:
-            rel = path.relative_to(corpus.root).as_posix()
-            if rel not in listed:
-                report.problems.append(f"{rel}: not listed in the manifest (a stray file)")
+    found = [
+        p
+        for table in ("samples", "frames")
+        for p in sorted((corpus.root / table / source).rglob("*.parquet"))
+    ] + sorted((corpus.root / "rejects").glob(f"{source}*.parquet"))
+    for path in found:
+        rel = path.relative_to(corpus.root).as_posix()
+        if rel not in listed:
+            report.problems.append(f"{rel}: not listed in the manifest (a stray file)")
+    if f"rejects/{source}.parquet" not in listed:
+        report.problems.append(f"manifest lists no rejects/{source}.parquet")
+
+
+def _check_config(manifest: Any, report: SourceReport) -> None:
+    from ..build.plan import sha256_json
+
+    if sha256_json(manifest.config) != manifest.config_hash:
+        report.problems.append("config does not match config_hash (the manifest was edited)")
+
+
+def _check_rejects(corpus: Corpus, source: str, counts: Any, report: SourceReport) -> None:
+    import pyarrow.parquet as pq
+
+    path = corpus.root / "rejects" / f"{source}.parquet"
+    if not path.is_file():
+        return  # reported by the file checks
+    reasons = pq.read_table(path, columns=["reason"]).column("reason").to_pylist()
+    found = {r: reasons.count(r) for r in sorted(set(reasons))}
+    if found != counts.rejects:
+        report.problems.append(
+            f"rejects by reason {found} differ from the manifest {counts.rejects}"
+        )
 
 
 def _check_rows(corpus: Corpus, source: str, counts: Any, report: SourceReport) -> None:
@@ -126,10 +160,12 @@ def verify_source(corpus: Corpus, source: str) -> SourceReport:
         report.problems.append(str(exc))
         return report
     _check_manifest_schema(corpus.manifest_path(source), report)
+    _check_config(manifest, report)
     _check_files(corpus, manifest.shards, report)
-    _check_strays(corpus, source, {s["path"] for s in manifest.shards}, report)
+    _check_strays(corpus, source, {str(s.get("path")) for s in manifest.shards}, report)
     if not report.problems:  # row checks read the files: only once they are intact
         _check_rows(corpus, source, manifest.counts, report)
+        _check_rejects(corpus, source, manifest.counts, report)
     return report
 
 
