@@ -207,3 +207,28 @@ def test_two_workers_from_a_script_read_on_stdin(drama_raw: Path, tmp_path: Path
     )
     done = subprocess.run([sys.executable, "-"], input=script, capture_output=True, text=True)
     assert (done.returncode, done.stdout, done.stderr) == (0, "19\n", "")
+
+
+def test_retry_rejects_after_a_file_is_restored(tmp_path: Path) -> None:
+    raw = tmp_path / "raw"
+    make_release(raw, extra_clips=0)
+    gif = raw / "combined/titan/clip_305_000786/movie.gif"
+    saved = gif.read_bytes()
+    gif.unlink()  # missing at the first build
+    first = build("drama", raw, tmp_path / "corpus", shard_size=1)
+    assert first.manifest is not None and first.manifest.counts.rejects["missing_video"] == 4
+    gif.write_bytes(saved)  # restored
+    assert build("drama", raw, tmp_path / "corpus", shard_size=1).up_to_date  # plain resume
+    again = build("drama", raw, tmp_path / "corpus", shard_size=1, retry_rejects=True)
+    assert again.manifest is not None
+    assert again.manifest.counts.rejects["missing_video"] == 2
+    assert again.manifest.counts.samples_total == first.manifest.counts.samples_total + 2
+    # only the shard tasks that had execution rejects ran again
+    n_rejecting = sum(
+        1
+        for m in (tmp_path / "corpus/_work/drama/markers").glob("*.json")
+        if json.loads(m.read_text())["rejects"]
+    )
+    assert again.shards_run == n_rejecting + 1  # + the clip that is now whole
+    build("drama", raw, tmp_path / "fresh", shard_size=1)
+    assert _content(tmp_path / "corpus") == _content(tmp_path / "fresh")

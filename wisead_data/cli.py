@@ -102,6 +102,10 @@ def build(
     shard_index: Annotated[
         int | None, typer.Option(help="... and run only slice I (0 .. N-1).")
     ] = None,
+    retry_rejects: Annotated[
+        bool,
+        typer.Option(help="Rerun shard tasks whose files were missing or corrupt (now fixed)."),
+    ] = False,
     resume: Annotated[
         bool,
         typer.Option(
@@ -171,6 +175,7 @@ def build(
                 options=options,
                 num_shards=num_shards,
                 shard_index=shard_index,
+                retry_rejects=retry_rejects,
                 progress=progress,
             )
         for line in build_summary(result):

@@ -195,6 +195,7 @@ def build(
     options: dict[str, Any] | None = None,
     num_shards: int | None = None,
     shard_index: int | None = None,
+    retry_rejects: bool = False,
     progress: Progress | None = None,
 ) -> BuildResult:
     """Build `source` from the raw release at `raw` into the corpus at `out`.
@@ -202,7 +203,8 @@ def build(
     Rerunning the same call resumes from the completion markers; `overwrite` starts clean.
     With `num_shards`/`shard_index` only the shard tasks i with i % num_shards == shard_index
     run (one slice of, say, a Slurm array); the slice that completes the set writes the
-    manifest, or `wisead-data finalize` does.
+    manifest, or `wisead-data finalize` does. `retry_rejects` reruns the shard tasks whose
+    execution rejected samples (a missing or corrupt file that has since been fixed).
     """
     started = time.monotonic()
     src = get_source(source)
@@ -263,7 +265,7 @@ def build(
             "build); rerun with --overwrite to replace it"
         )
     manifest_path = out / "manifests" / f"{source}.json"
-    if resuming and manifest_path.exists():
+    if resuming and manifest_path.exists() and not retry_rejects:
         manifest = Manifest.load(manifest_path)
         if manifest.plan_hash == phash:
             return BuildResult(manifest, time.monotonic() - started, 0, len(shards), True)
@@ -273,7 +275,7 @@ def build(
 
     ctx = ExecContext(source, raw, out, phash, jpeg_quality, max_side, config.hash)
     mine = [s for s in shards if num_shards is None or s.index % num_shards == shard_index]
-    pending = [s for s in mine if valid_marker(out, source, s.name, phash) is None]
+    pending = [s for s in mine if _needs_run(out, source, s.name, phash, retry_rejects)]
     total_clips = sum(len(s.clips) for s in mine)
     done_clips = total_clips - sum(len(s.clips) for s in pending)
     if progress:
@@ -292,6 +294,11 @@ def build(
         return BuildResult(None, seconds, len(pending), len(mine) - len(pending), False, missing)
     manifest = finalize(out, plan, markers)
     return BuildResult(manifest, seconds, len(pending), len(mine) - len(pending), False)
+
+
+def _needs_run(out: Path, source: str, name: str, phash: str, retry_rejects: bool) -> bool:
+    marker = valid_marker(out, source, name, phash)
+    return marker is None or (retry_rejects and bool(marker["rejects"]))
 
 
 def _check_slice(num_shards: int | None, shard_index: int | None, overwrite: bool) -> None:
