@@ -232,3 +232,25 @@ def test_retry_rejects_after_a_file_is_restored(tmp_path: Path) -> None:
     assert again.shards_run == n_rejecting + 1  # + the clip that is now whole
     build("drama", raw, tmp_path / "fresh", shard_size=1)
     assert _content(tmp_path / "corpus") == _content(tmp_path / "fresh")
+
+
+def test_carla_routes_scanned_in_parallel_give_the_same_build(tmp_path: Path) -> None:
+    from wisead_data.build.executors import scan_all
+    from wisead_data.sources.carla import CarlaOptions, CarlaSource
+    from wisead_data.synthetic.carla import make_release as make_carla
+
+    raw = tmp_path / "raw"
+    make_carla(raw, seed=3)
+    src = CarlaSource()
+    assert len(src.scan_units(raw, CarlaOptions())) >= 4  # enough routes for 2 workers
+    one = sorted(scan_all(src, raw, CarlaOptions(), 1), key=lambda s: s.clip_id)
+    two = sorted(scan_all(src, raw, CarlaOptions(), 2), key=lambda s: s.clip_id)
+    assert [repr(s) for s in one] == [repr(s) for s in two]
+    a = build("carla", raw, tmp_path / "a", workers=1, shard_size=1)
+    b = build("carla", raw, tmp_path / "b", workers=2, shard_size=1)
+    assert a.manifest and b.manifest
+    assert (a.manifest.plan_hash, a.manifest.shards, a.manifest.notes) == (
+        b.manifest.plan_hash,
+        b.manifest.shards,
+        b.manifest.notes,
+    )

@@ -12,8 +12,11 @@ import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from contextlib import contextmanager
+from itertools import repeat
+from pathlib import Path
 from typing import Any
 
+from ..sources.base import ClipScan, Source, SourceOptions
 from .execute import ExecContext, run_shard
 from .plan import ShardTask
 
@@ -53,6 +56,30 @@ def _importable_main() -> Iterator[None]:
         yield
     finally:
         main.__file__ = path
+
+
+def _scan_unit(src: Source, raw: Path, options: SourceOptions, unit: Any) -> list[ClipScan]:
+    return src.scan_unit(raw, options, unit)
+
+
+def scan_all(src: Source, raw: Path, options: SourceOptions, workers: int) -> list[ClipScan]:
+    """Every ClipScan of the source; its units (e.g. CARLA routes) on `workers` processes when
+    it has them. The result does not depend on the worker count (the planner sorts it)."""
+    units = src.scan_units(raw, options) if workers > 1 else None
+    if not units or len(units) < 2 * workers:
+        return list(src.scan(raw, options))
+    spawn = multiprocessing.get_context("spawn")
+    chunk = max(1, len(units) // (8 * workers))
+    with (
+        _importable_main(),
+        ProcessPoolExecutor(
+            workers, mp_context=spawn, initializer=_init_worker, initargs=(os.getpid(),)
+        ) as pool,
+    ):
+        calls = pool.map(
+            _scan_unit, repeat(src), repeat(raw), repeat(options), units, chunksize=chunk
+        )
+        return [scan for part in calls for scan in part]
 
 
 def longest_first(shards: list[ShardTask]) -> list[ShardTask]:

@@ -15,7 +15,7 @@ from ..errors import RawLayoutError, ResumeError, UsageError
 from ..sources import get_source
 from ..sources.base import ClipScan, Source, SourceOptions
 from .execute import ExecContext, reject_rows
-from .executors import EXECUTORS
+from .executors import EXECUTORS, scan_all
 from .finalize import ScanSummary, finalize, missing_shards, plan_path, valid_marker
 from .manifest import Manifest
 from .plan import (
@@ -125,13 +125,14 @@ def scan_source(
     options: SourceOptions,
     limit: int | None,
     splits: tuple[str, ...] | None,
+    workers: int = 1,
 ) -> list[ClipScan]:
     if not raw.is_dir():
         raise RawLayoutError(
             f"{raw}: raw {src.name} release not found (no such folder); point --raw at the "
             f"release root (`wisead-data sources` shows the layout {src.name} expects)"
         )
-    scans = sort_and_limit(list(src.scan(raw, options)), limit)
+    scans = sort_and_limit(scan_all(src, raw, options, workers), limit)
     select_splits(scans, splits)
     return scans
 
@@ -245,7 +246,7 @@ def build(
 
     if progress:
         progress("scan", 0, 0)
-    scans = scan_source(src, raw, opts, limit, config.splits)
+    scans = scan_source(src, raw, opts, limit, config.splits, workers)
     drawn = draw_sample(scans, sample, seed)
     if progress:
         progress("scan", len(scans), len(scans))

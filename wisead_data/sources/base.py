@@ -129,6 +129,16 @@ class Source:
         """Yield one ClipScan per clip (any order; the planner sorts by clip id)."""
         raise NotImplementedError
 
+    def scan_units(self, raw: Path, options: SourceOptions) -> list[Any] | None:
+        """Independent pieces of the scan (e.g. CARLA routes) that `scan_unit` reads one at a
+        time, so the pipeline can scan them in parallel; None (the default) scans in one go.
+        Units must be picklable; a source that has them makes `scan` their concatenation."""
+        return None
+
+    def scan_unit(self, raw: Path, options: SourceOptions, unit: Any) -> list[ClipScan]:
+        """The ClipScans of one unit of `scan_units`."""
+        raise NotImplementedError
+
     def notes(self) -> list[str]:
         """What a user should know about the last scan (e.g. an absent subset). The pipeline
         records them in the manifest and the CLI prints them."""

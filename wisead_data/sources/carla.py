@@ -119,8 +119,17 @@ class CarlaSource(Source):
     Options = CarlaOptions
 
     def scan(self, raw: Path, options: SourceOptions) -> Iterator[ClipScan]:
+        for route in self.scan_units(raw, options):
+            yield from self.scan_unit(raw, options, route)
+
+    def scan_unit(self, raw: Path, options: SourceOptions, unit: Any) -> list[ClipScan]:
+        """One route's ClipScan: measurements read and every grid position judged."""
         if not isinstance(options, CarlaOptions):
             options = CarlaOptions(**options.to_dict())
+        return [_scan_route(Path(raw), unit, options, template("carla", TASK))]
+
+    def scan_units(self, raw: Path, options: SourceOptions) -> list[Route]:
+        """The routes to scan (index or discovery), sorted; sets the notes."""
         raw = Path(raw)
         if not raw.is_dir():
             raise RawLayoutError(
@@ -142,9 +151,7 @@ class CarlaSource(Source):
                 f"measurements_all.json or measurements/); found none: {where}. "
                 "Fix: extract the route tarballs under --raw."
             )
-        tmpl = template("carla", TASK)
-        for route in sorted(routes, key=lambda r: r.clip_id):
-            yield _scan_route(raw, route, options, tmpl)
+        return sorted(routes, key=lambda r: r.clip_id)
 
     def notes(self) -> list[str]:
         return list(getattr(self, "_notes", []))
