@@ -111,6 +111,8 @@ def test_killed_build_resumes_to_the_uninterrupted_result(
             break
         time.sleep(0.01)
     workers_pids = _children(proc.pid)
+    if workers > 1:  # the pool's processes (and Python's resource tracker)
+        assert len(workers_pids) >= workers, workers_pids
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     plan = json.loads((out / "_work" / "drama" / "plan.json").read_text())

@@ -200,3 +200,25 @@ def test_concurrent_slices_equal_one_build(drama_raw: Path, tmp_path: Path) -> N
     build("drama", drama_raw, whole, shard_size=1)
     _same_build(whole, out)
     assert not list(out.rglob("*.tmp"))
+
+
+def test_a_zombie_writer_counts_as_dead(tmp_path: Path) -> None:
+    """In a container whose init never reaps, a killed worker lingers as a zombie."""
+    import subprocess
+    import time
+
+    from wisead_data.build.shards import _HOST, stale_temp_files
+
+    proc = subprocess.Popen(["true"])
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:  # exited but not yet waited for: a zombie
+        state = Path(f"/proc/{proc.pid}/stat").read_text().rsplit(")", 1)[-1].split()[0]
+        if state == "Z":
+            break
+        time.sleep(0.01)
+    tmp = tmp_path / f".part-00000.parquet.{_HOST}.{proc.pid}.tmp"
+    tmp.write_bytes(b"")
+    try:
+        assert stale_temp_files(tmp_path) == [tmp]
+    finally:
+        proc.wait()

@@ -291,6 +291,7 @@ def build(
     EXECUTORS[executor](pending, ctx, workers, on_done)
     markers, missing = missing_shards(out, plan)
     seconds = time.monotonic() - started
+    _remove_temp_files(out, source)  # again: workers of a killed run may have died since
     if missing:
         return BuildResult(None, seconds, len(pending), len(mine) - len(pending), False, missing)
     manifest = finalize(out, plan, markers)

@@ -83,6 +83,8 @@ def stale_temp_files(folder: Path) -> list[Path]:
 
 
 def _alive(pid: int) -> bool:
+    """Whether process `pid` of this host still runs (a zombie, which a container's init may
+    never reap, does not)."""
     if pid == os.getpid():
         return True
     try:
@@ -91,7 +93,11 @@ def _alive(pid: int) -> bool:
         return False
     except PermissionError:
         return True
-    return True
+    try:
+        with open(f"/proc/{pid}/stat", encoding="ascii", errors="replace") as fh:
+            return fh.read().rsplit(")", 1)[-1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return True
 
 
 class ParquetSink:
