@@ -222,3 +222,19 @@ def test_a_zombie_writer_counts_as_dead(tmp_path: Path) -> None:
         assert stale_temp_files(tmp_path) == [tmp]
     finally:
         proc.wait()
+
+
+def test_split_selection_counts_the_rest_as_skipped(tmp_path: Path) -> None:
+    from wisead_data.synthetic.lingoqa import make_release as make_lingoqa
+
+    make_lingoqa(tmp_path / "raw")
+    full = build("lingoqa", tmp_path / "raw", tmp_path / "full").manifest
+    val = build("lingoqa", tmp_path / "raw", tmp_path / "val", splits=["val"]).manifest
+    assert full and val
+    assert val.counts.samples == {"eval": full.counts.samples["eval"]}
+    train_candidates = sum(full.counts.samples[t]["train"] for t in ("action", "scenery")) + sum(
+        1 for r in rows(tmp_path / "full", "rejects", "lingoqa") if r["split"] == "train"
+    )
+    assert val.counts.skipped == {"split_not_selected": train_candidates}
+    assert val.counts.input == full.counts.input
+    assert {r["split"] for r in rows(tmp_path / "val", "rejects", "lingoqa")} == {"val"}
