@@ -1,0 +1,1 @@
+"""The build stage: plan, execute (one shard task), shards (Parquet writing), finalize, executors, pipeline."""
