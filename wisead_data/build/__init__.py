@@ -1,1 +1,2 @@
-"""The build stage: plan, execute (one shard task), shards (Parquet writing), finalize, executors, pipeline."""
+"""The build stage: plan, execute (one shard task), shards (Parquet writing), finalize,
+executors and the pipeline that runs them."""

@@ -1,1 +1,3 @@
-"""Evaluation stage (DESIGN section 5): text metrics, Lingo-Judge, planning metrics. Nothing here yet."""
+"""Evaluation stage (DESIGN section 5): text metrics, Lingo-Judge, planning metrics.
+
+Nothing here yet."""

@@ -1,1 +1,3 @@
-"""Hand-off stage (DESIGN section 5): MobileVLM export, Hub publishing, a torch Dataset. Nothing here yet."""
+"""Hand-off stage (DESIGN section 5): MobileVLM export, Hub publishing, a torch Dataset.
+
+Nothing here yet."""
