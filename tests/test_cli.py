@@ -34,7 +34,7 @@ def test_build_prints_the_summary(drama_raw: Path, tmp_path: Path) -> None:
     lines = out.splitlines()
     assert lines[0] == "drama: built 1 shard task(s)"
     assert lines[1:5] == [
-        "  input records 15, candidate samples 30",
+        "  raw records 15; candidates 30 = 19 samples + 11 rejects + 0 skipped",
         "  samples  risk         train         10",
         "  samples  suggestion   train          9",
         "  samples  total                      19",
@@ -205,3 +205,79 @@ def test_closed_output_pipe_exits_quietly() -> None:
     proc.stderr.close()
     assert proc.wait() == 141
     assert err == b""
+
+
+def test_a_build_that_makes_no_sample_says_so(tmp_path: Path) -> None:
+    """Annotations without their clips (a forgotten `combined/`): a manifest, but exit 1."""
+    from wisead_data.synthetic.drama import make_release
+
+    make_release(tmp_path / "raw")
+    import shutil
+
+    shutil.rmtree(tmp_path / "raw" / "combined")
+    code, out, err = _run(
+        "build", "drama", "--raw", str(tmp_path / "raw"), "--out", str(tmp_path / "c")
+    )
+    assert code == 1
+    assert out.splitlines()[1] == (
+        "  raw records 15; candidates 30 = 0 samples + 30 rejects + 0 skipped"
+    )
+    assert err == (
+        "Error: no drama sample was built (23 of 30 candidates rejected as missing_video); the "
+        "manifest records it, but check that --raw is the complete release (`wisead-data "
+        'sources` shows its layout) and the rejects (`wisead-data query CORPUS "SELECT reason, '
+        'detail FROM rejects LIMIT 5"`)\n'
+    )
+
+
+def test_demo_refuses_a_real_corpus(drama_corpus: Path) -> None:
+    code, _, err = _run("demo", "--out", str(drama_corpus), "-q")
+    assert code == 2
+    assert err == (
+        f"Error: --out {drama_corpus}: holds files and is not a demo corpus (no _raw/ folder); "
+        "the demo rebuilds every source there from synthetic data: choose a new folder\n"
+    )
+    assert (drama_corpus / "manifests" / "drama.json").is_file()
+
+
+def test_limit_counts_clips_of_the_selected_split(tmp_path: Path) -> None:
+    from wisead_data.synthetic.lingoqa import make_release
+
+    make_release(tmp_path / "raw")
+    code, out, err = _run(
+        "build",
+        "lingoqa",
+        "--raw",
+        str(tmp_path / "raw"),
+        "--out",
+        str(tmp_path / "c"),
+        "--split",
+        "val",
+        "--limit",
+        "1",
+    )
+    assert code == 0, err
+    assert "  samples  eval         val" in out
+
+
+def test_sample_larger_than_the_pool_says_so(tmp_path: Path) -> None:
+    from wisead_data.synthetic.lingoqa import make_release
+
+    make_release(tmp_path / "raw")
+    code, out, err = _run(
+        "build",
+        "lingoqa",
+        "--raw",
+        str(tmp_path / "raw"),
+        "--out",
+        str(tmp_path / "c"),
+        "--sample",
+        "500",
+        "--seed",
+        "3",
+    )
+    assert code == 0, err
+    line = next(x for x in out.splitlines() if x.startswith("  sample: "))
+    assert (
+        line == "  sample: 14 drawn (seed 3) of 14 candidates, 12 built; fewer than the 500 asked"
+    )

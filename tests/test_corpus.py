@@ -150,6 +150,13 @@ def test_verify_reports_unfinished_builds_and_empty_corpora(corpus: Path, tmp_pa
     code, _, err = _run("verify", str(empty))
     assert (code, err) == (
         1,
+        f"Error: {empty}: not a corpus (no manifests/, samples/, frames/ or _work/); expected "
+        "the --out folder of `wisead-data build`\n",
+    )
+    (empty / "_work" / "drama").mkdir(parents=True)  # a build that never finished
+    code, _, err = _run("verify", str(empty))
+    assert (code, err) == (
+        1,
         f"Error: {empty}: no finished build to verify (no manifests/*.json)\n",
     )
     code, _, err = _run("stats", str(tmp_path / "nope"))

@@ -85,7 +85,9 @@ def test_cli_slice_and_finalize(drama_raw: Path, tmp_path: Path) -> None:
     (tmp_path / "manifests" / "drama.json").unlink()
     result = runner.invoke(app, ["finalize", "drama", "--out", str(tmp_path)])
     assert result.exit_code == 0
-    assert result.stdout.splitlines()[0] == "  input records 15, candidate samples 30"
+    assert result.stdout.splitlines()[0] == (
+        "  raw records 15; candidates 30 = 19 samples + 11 rejects + 0 skipped"
+    )
     assert result.stdout.splitlines()[-1] == (
         f"drama: manifest written ({tmp_path / 'manifests' / 'drama.json'})"
     )

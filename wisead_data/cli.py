@@ -180,6 +180,7 @@ def build(
             )
         for line in build_summary(result):
             typer.echo(line)
+        _fail_if_empty(result)
 
 
 @app.command()
@@ -191,8 +192,10 @@ def finalize(
     from .build.finalize import finalize_saved
     from .build.pipeline import BuildResult
     from .report import build_summary
+    from .sources import get_source
 
     with user_errors():
+        get_source(source)
         manifest = finalize_saved(out, source)
         for line in build_summary(BuildResult(manifest, 0.0, 0, 0, True))[1:]:
             typer.echo(line)
@@ -288,6 +291,24 @@ def demo(
             lines = run_demo(out, workers=workers, progress=progress)
         for line in lines:
             typer.echo(line)
+
+
+def _fail_if_empty(result: object) -> None:
+    """A build that made no sample almost always read the wrong folder: say so, exit 1."""
+    from .build.pipeline import BuildResult
+    from .errors import RawLayoutError
+
+    assert isinstance(result, BuildResult)
+    m = result.manifest
+    if m is None or m.counts.samples_total or not m.counts.input:
+        return
+    reason, n = max(m.counts.rejects.items(), key=lambda kv: kv[1], default=("", 0))
+    why = f"{n} of {m.counts.input} candidates rejected as {reason}" if n else "all skipped"
+    raise RawLayoutError(
+        f"no {m.source} sample was built ({why}); the manifest records it, but check that --raw "
+        "is the complete release (`wisead-data sources` shows its layout) and the rejects "
+        f'(`wisead-data query CORPUS "SELECT reason, detail FROM rejects LIMIT 5"`)'
+    )
 
 
 def _int_list(text: str, flag: str) -> list[int]:

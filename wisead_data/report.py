@@ -71,7 +71,17 @@ def build_summary(result: BuildResult) -> list[str]:
         ]
     c = m.counts
     lines = [f"{m.source}: {'up to date (nothing to do)' if result.up_to_date else ran}"]
-    lines.append(f"  input records {c.records}, candidate samples {c.input}")
+    lines.append(
+        f"  raw records {c.records:,}; candidates {c.input:,} = {c.samples_total:,} samples + "
+        f"{c.rejects_total:,} rejects + {c.skipped_total:,} skipped"
+    )
+    if m.sample:
+        ids, n = m.sample["ids"], m.sample["n"]
+        lines.append(
+            f"  sample: {len(ids):,} drawn (seed {m.sample['seed']}) of "
+            f"{m.sample['candidates']:,} candidates, {c.samples_total:,} built"
+            + (f"; fewer than the {n:,} asked" if c.samples_total < n else "")
+        )
     for task, by_split in c.samples.items():
         for split, n in by_split.items():
             lines.append(f"  samples  {task:<12} {split:<6} {n:>9,}")

@@ -29,9 +29,12 @@ class ScanSummary:
     templates: list[dict[str, Any]]
     notes: list[str] = field(default_factory=list)
     drawn: list[str] | None = None  # ids of a seeded --sample draw
+    drawn_from: int | None = None  # the candidates it drew from
 
     @classmethod
-    def of(cls, src: Source, scans: list[ClipScan], drawn: list[str] | None) -> ScanSummary:
+    def of(
+        cls, src: Source, scans: list[ClipScan], draw: tuple[list[str], int] | None
+    ) -> ScanSummary:
         skipped: Counter[str] = Counter()
         for s in scans:
             skipped.update(s.skipped)
@@ -44,7 +47,8 @@ class ScanSummary:
             scan_rejects=dict(sorted(Counter(r.reason for s in scans for r in s.rejects).items())),
             templates=[t.manifest_entry() for t in templates if t.ref in used],
             notes=src.notes(),
-            drawn=drawn,
+            drawn=draw[0] if draw else None,
+            drawn_from=draw[1] if draw else None,
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -113,7 +117,12 @@ def finalize(out: Path, plan: dict[str, Any], markers: list[dict[str, Any]]) -> 
         notes=summary.notes,
         sample=None
         if summary.drawn is None
-        else {"n": plan["config"]["sample"], "seed": plan["config"]["seed"], "ids": summary.drawn},
+        else {
+            "n": plan["config"]["sample"],
+            "seed": plan["config"]["seed"],
+            "candidates": summary.drawn_from,
+            "ids": summary.drawn,
+        },
     )
     manifest.write(out / "manifests" / f"{source}.json")
     return manifest

@@ -24,10 +24,11 @@ from .plan import (
     ShardTask,
     cut_shards,
     draw_sample,
+    limit_clips,
     plan_hash,
     select_splits,
     sha256_json,
-    sort_and_limit,
+    sort_clips,
 )
 from .shards import stale_temp_files, write_json_atomic, write_table
 
@@ -128,13 +129,14 @@ def scan_source(
     workers: int = 1,
 ) -> list[ClipScan]:
     if not raw.is_dir():
+        what = "is a file, not a folder" if raw.exists() else "no such folder"
         raise RawLayoutError(
-            f"{raw}: raw {src.name} release not found (no such folder); point --raw at the "
+            f"{raw}: raw {src.name} release not found ({what}); point --raw at the "
             f"release root (`wisead-data sources` shows the layout {src.name} expects)"
         )
-    scans = sort_and_limit(scan_all(src, raw, options, workers), limit)
-    select_splits(scans, splits)
-    return scans
+    scans = sort_clips(scan_all(src, raw, options, workers))
+    select_splits(scans, splits)  # before the limit: --limit N counts clips of these splits
+    return limit_clips(scans, limit)
 
 
 def _save_plan(
@@ -247,12 +249,12 @@ def build(
     if progress:
         progress("scan", 0, 0)
     scans = scan_source(src, raw, opts, limit, config.splits, workers)
-    drawn = draw_sample(scans, sample, seed)
+    draw = draw_sample(scans, sample, seed)
     if progress:
         progress("scan", len(scans), len(scans))
     clips = [s.task for s in scans if s.task is not None and s.task.samples]
     shards = cut_shards(clips, shard_size)
-    summary = ScanSummary.of(src, scans, drawn)
+    summary = ScanSummary.of(src, scans, draw)
     phash = plan_hash(config.hash, shards, scans, summary.to_dict())
     if overwrite:  # only now: a failed scan (say, a mistyped --raw) leaves the old build intact
         clean_source(out, source)
@@ -310,7 +312,9 @@ def _check_slice(num_shards: int | None, shard_index: int | None, overwrite: boo
         raise UsageError(
             "--num-shards and --shard-index go together, e.g. --num-shards 8 --shard-index 0 .. 7"
         )
-    if num_shards < 1 or not 0 <= shard_index < num_shards:
+    if num_shards < 1:
+        raise UsageError(f"--num-shards {num_shards}: expected 1 or more")
+    if not 0 <= shard_index < num_shards:
         raise UsageError(
             f"--shard-index {shard_index}: expected 0 .. {num_shards - 1} "
             f"for --num-shards {num_shards}"

@@ -105,12 +105,28 @@ def cut_shards(clips: list[ClipTask], shard_size: int) -> list[ShardTask]:
     return shards
 
 
-def sort_and_limit(scans: list[ClipScan], limit: int | None) -> list[ClipScan]:
+def sort_clips(scans: list[ClipScan]) -> list[ClipScan]:
     scans.sort(key=lambda s: s.clip_id)
     for prev, nxt in zip(scans, scans[1:], strict=False):
         if prev.clip_id == nxt.clip_id:
             raise RuntimeError(f"source yielded clip {prev.clip_id!r} twice (a scanner bug)")
-    return scans[:limit] if limit is not None else scans
+    return scans
+
+
+def limit_clips(scans: list[ClipScan], limit: int | None) -> list[ClipScan]:
+    """The first `limit` clips (sorted) that still hold a sample or reject after the split
+    selection; clips before the cut whose candidates were all skipped stay, as skips."""
+    if limit is None:
+        return scans
+    kept: list[ClipScan] = []
+    n = 0
+    for scan in scans:
+        if (scan.task is not None and scan.task.samples) or scan.rejects:
+            if n == limit:
+                break
+            n += 1
+        kept.append(scan)
+    return kept
 
 
 def plan_hash(
@@ -141,9 +157,10 @@ def select_splits(scans: list[ClipScan], splits: tuple[str, ...] | None) -> None
         scan.rejects = kept
 
 
-def draw_sample(scans: list[ClipScan], n: int | None, seed: int) -> list[str] | None:
+def draw_sample(scans: list[ClipScan], n: int | None, seed: int) -> tuple[list[str], int] | None:
     """Keep a seeded draw of `n` of the scanned samples (the rest: skipped `not_sampled`) and
-    return the drawn ids, sorted; None without a draw. Scan rejects stay rejects.
+    return (the drawn ids, sorted; the number of candidates drawn from); None without a draw.
+    Scan rejects stay rejects.
 
     The draw depends only on the sorted candidate ids and the seed: not on file order, worker
     count or executor. Samples that execution later rejects (say, a corrupt video) stay drawn
@@ -158,4 +175,4 @@ def draw_sample(scans: list[ClipScan], n: int | None, seed: int) -> list[str] | 
             keep = [s for s in scan.task.samples if s.id in chosen]
             scan.skipped["not_sampled"] += len(scan.task.samples) - len(keep)
             scan.task.samples = keep
-    return sorted(chosen)
+    return sorted(chosen), len(ids)

@@ -29,6 +29,11 @@ class Corpus:
                 f"{self.root}: corpus folder not found; expected the --out folder of "
                 "`wisead-data build`"
             )
+        if not any((self.root / d).is_dir() for d in ("manifests", "samples", "frames", "_work")):
+            raise CorpusError(
+                f"{self.root}: not a corpus (no manifests/, samples/, frames/ or _work/); "
+                "expected the --out folder of `wisead-data build`"
+            )
 
     def manifest_path(self, source: str) -> Path:
         return self.root / "manifests" / f"{source}.json"

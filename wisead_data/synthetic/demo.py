@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 
 from ..build.pipeline import Progress, build
+from ..errors import UsageError
 from . import generator, generator_names
 
 
@@ -14,6 +15,11 @@ def run_demo(out: Path, *, workers: int = 1, progress: Progress | None = None) -
     """Generate each raw release under `out/_raw/<source>`, build it into `out`, and return
     the summary lines (one row per source)."""
     out = Path(out)
+    if out.exists() and any(out.iterdir()) and not (out / "_raw").is_dir():
+        raise UsageError(
+            f"--out {out}: holds files and is not a demo corpus (no _raw/ folder); the demo "
+            "rebuilds every source there from synthetic data: choose a new folder"
+        )
     lines = [
         f"{'source':<9} {'samples':>8} {'frames':>7} {'rejects':>8} {'skipped':>8} {'seconds':>8}"
     ]
