@@ -1,5 +1,6 @@
 """CARLA end to end through the build pipeline: rgb_front bytes passed through, rgb_full cropped
-to its front view once, frames stored once per route, counts that add up."""
+to its front view once, frames stored once per route, counts that add up; a missing image
+rejected at execution (so restoring it and `retry_rejects` recovers the sample)."""
 
 from __future__ import annotations
 
@@ -17,6 +18,8 @@ from wisead_data.synthetic.carla import VIEW_H, VIEW_W, make_release, routes, wr
 from wisead_data.synthetic.pixels import decode_jpeg
 
 SEED = 6
+MISSING_CLIP = "Town05/routes_town05_long_w7_11_28_18_28_35"  # no rgb_front/0022.jpg
+MISSING_SAMPLE = f"carla/{MISSING_CLIP}/0024"
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +47,9 @@ def test_layout_and_counts(built: tuple[Path, Path]) -> None:
     raw, out = built
     assert sorted(p.name for p in (out / "samples" / "carla").iterdir()) == ["train", "val"]
     scans = list(CarlaSource().scan(raw, CarlaOptions()))
-    expected = [s for c in scans if c.task for s in c.task.samples]
+    planned = [s for c in scans if c.task for s in c.task.samples]
+    assert MISSING_SAMPLE in {s.id for s in planned}  # planned; the executor rejects it
+    expected = [s for s in planned if s.id != MISSING_SAMPLE]
     samples = _table(out / "samples" / "carla")
     assert sorted(s["id"] for s in samples) == sorted(s.id for s in expected)
     assert Counter(s["split"] for s in samples) == Counter(s.split for s in expected)
@@ -116,7 +121,17 @@ def test_rejects_rows(built: tuple[Path, Path]) -> None:
     raw, out = built
     rows = pq.read_table(out / "rejects" / "carla.parquet").to_pylist()
     by_reason = {r["reason"]: r for r in rows}
-    assert "rgb_front/0022.jpg" in by_reason["missing_frame"]["detail"]
+    assert by_reason["missing_frame"] == {
+        "source": "carla",
+        "task": "planning",
+        "split": "train",
+        "clip_id": MISSING_CLIP,
+        "record": 24,
+        "input": f"{MISSING_CLIP}/measurements_all.json",
+        "sample_id": MISSING_SAMPLE,
+        "reason": "missing_frame",
+        "detail": f"{MISSING_CLIP}/rgb_front/0022.jpg: file missing",
+    }
     assert "measurements/0009.json" in by_reason["bad_measurements"]["detail"]
     assert "gps_y" in by_reason["bad_measurements"]["detail"]
     assert by_reason["nan_pose"]["record"] == 14
@@ -175,3 +190,56 @@ def test_hf_nesting_and_partial_rgb_front(tmp_path: Path) -> None:
             kinds["rgb_full"] += 1
         assert (fr["width"], fr["height"]) == (VIEW_W, VIEW_H)
     assert kinds["rgb_front"] > 0 and kinds["rgb_full"] > 0
+
+
+def _content(out: Path) -> tuple:
+    manifest = json.loads((out / "manifests" / "carla.json").read_text())
+    samples = sorted(_table(out / "samples" / "carla"), key=lambda r: r["id"])
+    frames = sorted(_table(out / "frames" / "carla"), key=lambda r: r["frame_id"])
+    return manifest["shards"], manifest["counts"], manifest["plan_hash"], samples, frames
+
+
+def test_restored_frame_recovered_by_retry_rejects(tmp_path: Path) -> None:
+    """A missing image is not part of the plan: after restoring it, a resume with
+    `retry_rejects` is accepted and builds the sample, as a fresh build of the restored tree."""
+    from wisead_data.build.pipeline import build
+
+    raw, out = tmp_path / "raw", tmp_path / "corpus"
+    make_release(raw, seed=SEED)
+    options = {"stride": 10}
+    shard_size = 200_000  # about one route per shard task
+    first = build("carla", raw, out, workers=1, options=options, shard_size=shard_size)
+    assert first.manifest is not None
+    assert first.manifest.to_dict()["counts"]["rejects"]["missing_frame"] == 1
+    (r,) = [
+        r
+        for r in pq.read_table(out / "rejects" / "carla.parquet").to_pylist()
+        if r["reason"] == "missing_frame"
+    ]
+    assert (r["sample_id"], r["detail"]) == (
+        MISSING_SAMPLE,
+        f"{MISSING_CLIP}/rgb_front/0022.jpg: file missing",
+    )
+    assert MISSING_SAMPLE not in {s["id"] for s in _table(out / "samples" / "carla")}
+
+    folder = raw / MISSING_CLIP / "rgb_front"
+    shutil.copy(folder / "0021.jpg", folder / "0022.jpg")  # restored (a neighbour's image)
+    again = build("carla", raw, out, workers=1, options=options, shard_size=shard_size)
+    assert again.up_to_date  # the plan is unchanged; without retry_rejects nothing reruns
+    retried = build(
+        "carla", raw, out, workers=1, options=options, shard_size=shard_size, retry_rejects=True
+    )
+    assert retried.manifest is not None and not retried.up_to_date
+    # only the shard task whose execution rejected a sample reruns (scan rejects are in the plan)
+    assert (retried.shards_run, retried.shards_reused) == (1, 3)
+    counts = retried.manifest.to_dict()["counts"]
+    assert counts["rejects"] == {"bad_measurements": 1, "nan_pose": 1}
+    assert counts["samples_total"] == 12
+    rows = pq.read_table(out / "rejects" / "carla.parquet").to_pylist()
+    assert sorted(r["reason"] for r in rows) == ["bad_measurements", "nan_pose"]
+    (sample,) = [s for s in _table(out / "samples" / "carla") if s["id"] == MISSING_SAMPLE]
+    assert sample["frame_ids"] == [f"carla/{MISSING_CLIP}/{i}" for i in range(20, 25)]
+
+    fresh = tmp_path / "fresh"
+    build("carla", raw, fresh, workers=1, options=options, shard_size=shard_size)
+    assert _content(out) == _content(fresh)

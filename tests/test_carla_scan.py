@@ -46,7 +46,10 @@ def relative(route: SyntheticRoute, f: int, t_point: float | None, point=None):
 
 
 def oracle(route: SyntheticRoute, stride: int) -> dict[int, tuple]:
-    """f -> ("built", question, answer, target, waypoints) | ("reject", reason) | ("skip",)."""
+    """f -> ("built", question, answer, target, waypoints) | ("reject", reason) | ("skip",).
+
+    A sample whose window has a missing image is built at scan: the executor rejects it
+    (`missing_frame`) when it cannot read the file."""
     out: dict[int, tuple] = {}
     missing = dict(route.missing_keys)
     for f in range(4, route.n_frames, stride):
@@ -59,8 +62,6 @@ def oracle(route: SyntheticRoute, stride: int) -> dict[int, tuple]:
             out[f] = ("reject", "bad_measurements")
         elif f in route.nan_theta:
             out[f] = ("reject", "nan_pose")
-        elif any(i in route.missing_images for i in range(f - 4, f + 1)):
-            out[f] = ("reject", "missing_frame")
         else:
             tp_text, tp = text([relative(route, f, None, far_node(route, f / 10))])
             wp_text, wp = text([relative(route, f, i / 10) for i in futures])
@@ -140,8 +141,14 @@ def test_synthetic_defects_seed0(tmp_path: Path) -> None:
         assert s.meta["command"] == 2 and s.split == "val"
         assert all(x > 0 for x, _ in s.waypoints[1:])
     c = clips["Town05/routes_town05_long_w7_11_28_18_28_35"]
-    assert [(r.reason, r.record) for r in c.rejects] == [("missing_frame", 24)]
-    assert "Town05/routes_town05_long_w7_11_28_18_28_35/rgb_front/0022.jpg" in c.rejects[0].detail
+    # no rgb_front/0022.jpg: the sample at 24 is planned; the executor rejects it (missing_frame)
+    assert c.rejects == [] and [s.record for s in c.task.samples] == [4, 14, 24]
+    (f22,) = [f for f in c.task.files if f.index == 22]
+    assert (f22.path, f22.crop) == (
+        "Town05/routes_town05_long_w7_11_28_18_28_35/rgb_front/0022.jpg",
+        None,
+    )
+    assert not (tmp_path / f22.path).exists()
     first = c.task.samples[0]  # stopped until 2.0 s, then accel a: "-0.0" never written
     acc = routes(0)[2].speed
     moved = [f"(0.0, {np.around(0.5 * acc * dt * dt, 1):.1f})" for dt in (0.4, 0.9)]
@@ -151,6 +158,7 @@ def test_synthetic_defects_seed0(tmp_path: Path) -> None:
 
 def test_frame_files(tmp_path: Path) -> None:
     make_release(tmp_path)
+    missing = {r.clip_id: r.missing_images for r in routes(0)}
     for clip in scan(tmp_path).values():
         if clip.task is None:
             continue
@@ -165,7 +173,7 @@ def test_frame_files(tmp_path: Path) -> None:
             assert ff.path == f"{clip.clip_id}/{folder}/{ff.index:04d}.jpg"
             assert ff.crop == ((0.0, 0.0, 1.0, 0.25) if full else None)
             assert ff.time_s == pytest.approx(ff.index / 10)
-            assert (tmp_path / ff.path).is_file()
+            assert (tmp_path / ff.path).is_file() == (ff.index not in missing[clip.clip_id])
         assert {s.meta["image_folder"] for s in clip.task.samples} == {folder}
 
 
@@ -314,7 +322,7 @@ def test_hand_built_tree(tmp_path: Path) -> None:
     assert sorted(clips) == sorted([H1, H2, H3, H4, H5, "../outside"])
 
     h1 = clips[H1]  # grid 4 14 24 34 44; horizon needs f <= 24
-    (s,) = h1.task.samples
+    s = h1.task.samples[0]
     assert s.id == f"carla/{H1}/0004" and s.split == "val" and s.frames == (0, 1, 2, 3, 4)
     assert (
         s.question
@@ -334,11 +342,12 @@ def test_hand_built_tree(tmp_path: Path) -> None:
     )
     assert s.meta["target_raw"] == pytest.approx([4.0, 30.0])
     assert s.input == f"{H1}/measurements_all.json" and s.record == 4
-    assert [(r.reason, r.record) for r in h1.rejects] == [("nan_pose", 14), ("missing_frame", 24)]
-    assert f"{H1}/rgb_front/0021.jpg" in h1.rejects[1].detail
+    assert [(r.reason, r.record) for r in h1.rejects] == [("nan_pose", 14)]
+    assert [s.record for s in h1.task.samples] == [4, 24]  # 24: no 0021.jpg, the executor's reject
     assert dict(h1.skipped) == {"short_horizon": 2} and h1.records == 5
-    assert [f.index for f in h1.task.files] == [0, 1, 2, 3, 4]
-    assert h1.task.files[0].path == f"{H1}/rgb_front/0000.jpg" and h1.task.files[0].crop is None
+    assert [f.index for f in h1.task.files] == [0, 1, 2, 3, 4, 20, 21, 22, 23, 24]
+    assert all(f.path == f"{H1}/rgb_front/{f.index:04d}.jpg" for f in h1.task.files)
+    assert {f.crop for f in h1.task.files} == {None}
 
     h2 = clips[H2]  # grid 4 14 24 34; horizon needs f <= 15
     (s,) = h2.task.samples
@@ -367,9 +376,22 @@ def test_hand_built_tree(tmp_path: Path) -> None:
     ]
     assert all(f"{H3}/measurements_all.json" in r.detail and r.split == "train" for r in h3.rejects)
 
-    h4 = clips[H4]
-    assert [(r.reason, r.record) for r in h4.rejects] == [("bad_measurements", 4)]
-    assert "missing" in h4.rejects[0].detail and h4.records == 3
+    h4 = clips[H4]  # listed, folder not on disk: a partial download, not bad measurements
+    assert h4.task is None and h4.records == 3 and dict(h4.skipped) == {"short_horizon": 2}
+    (r,) = h4.rejects
+    assert (r.reason, r.record, r.detail) == (
+        "missing_route",
+        4,
+        f"{H4}/: route folder missing (listed in dataset_index.txt line 5). Fix: extract its "
+        "tarball or drop the line",
+    )
+    assert (r.task, r.split, r.clip_id, r.sample_id, r.input) == (
+        "planning",
+        "train",
+        H4,
+        f"carla/{H4}/0004",
+        None,
+    )
     h5 = clips[H5]  # frame count unknowable: one reject for the route
     assert [(r.reason, r.record, r.sample_id) for r in h5.rejects] == [
         ("bad_measurements", None, None)
@@ -452,12 +474,11 @@ def test_index_bare_names_found_under_town_folders(tmp_path: Path) -> None:
         assert all(s.meta["route"] == moved[old] for s in clip.task.samples)
         assert all(f.path.startswith(f"{moved[old]}/") for f in clip.task.files)
         assert all(r.clip_id == moved[old] for r in clip.rejects)
-    assert sum(len(c.task.samples) for c in hf.values()) == 11
+    assert sum(len(c.task.samples) for c in hf.values()) == 12  # 11 + 1 missing_frame
     assert sorted(r.reason for c in hf.values() for r in c.rejects) == [
         "bad_measurements",
-        "missing_frame",
         "nan_pose",
-    ]
+    ]  # + missing_frame at execution (test_carla_build)
     assert source.notes() == [
         "4 routes listed in dataset_index.txt were found by folder name (e.g. "
         "routes_town01_short_w2_11_16_08_27_10/ at Town01/routes_town01_short_w2_11_16_08_27_10/, "
@@ -488,7 +509,7 @@ def test_index_name_match_must_be_unique(tmp_path: Path) -> None:
     ]
     amb = clips["routes_town01_short_w2_11_16_08_27_10"]  # grid 4..54, horizon f <= 34
     assert [(r.reason, r.record) for r in amb.rejects] == [
-        ("bad_measurements", f) for f in (4, 14, 24, 34)
+        ("missing_route", f) for f in (4, 14, 24, 34)
     ]
     assert amb.rejects[0].detail == (
         "routes_town01_short_w2_11_16_08_27_10/: route folder missing (listed in "
@@ -498,6 +519,7 @@ def test_index_name_match_must_be_unique(tmp_path: Path) -> None:
         "relative to the raw root"
     )
     absent = clips["routes_town09_short_w3_01_01_01_01_01"]  # no folder of that name at all
+    assert {r.reason for r in absent.rejects} == {"missing_route"}
     assert absent.rejects[0].detail == (
         "routes_town09_short_w3_01_01_01_01_01/: route folder missing (listed in "
         "dataset_index.txt line 4). Fix: extract its tarball or drop the line"
@@ -650,37 +672,64 @@ def test_images_chosen_per_frame(tmp_path: Path) -> None:
     assert [(s.record, s.meta["image_folder"]) for s in p1.task.samples] == [
         (4, "rgb_front"),
         (14, "rgb_full"),  # frames 10-12 from rgb_front, 13-14 from rgb_full
+        (24, "rgb_full"),  # 22 in neither listing: the executor rejects it (missing_frame)
     ]
     front, crop = (None, "rgb_front"), ((0.0, 0.0, 1.0, 0.25), "rgb_full")
     want = [(i, *(front if i <= 12 else crop)) for i in (0, 1, 2, 3, 4, 10, 11, 12, 13, 14)]
+    want += [(i, *(front if i == 22 else crop)) for i in range(20, 25)]  # rgb_front/ exists
     assert [(f.index, f.crop, f.path) for f in p1.task.files] == [
         (i, c, f"{P1}/{folder}/{i:04d}.jpg") for i, c, folder in want
     ]
-    assert p1.task.est_bytes == 100_000 * 10
-    (r,) = p1.rejects
-    assert (r.reason, r.record) == ("missing_frame", 24)
-    assert r.detail == (
-        f"{P1}/rgb_front/0022.jpg and {P1}/rgb_full/0022.jpg: file missing "
-        f"(frames 20 .. 24 of sample carla/{P1}/0024)"
-    )
+    assert p1.task.est_bytes == 100_000 * 15
+    assert p1.rejects == []
 
-    p2 = clips[P2]
+    p2 = clips[P2]  # rgb_full only: the missing 0012 is looked for there, cropped
     assert [(s.record, s.meta["image_folder"]) for s in p2.task.samples] == [
         (4, "rgb_full"),
+        (14, "rgb_full"),
         (24, "rgb_full"),
     ]
     assert {f.crop for f in p2.task.files} == {(0.0, 0.0, 1.0, 0.25)}
-    (r,) = p2.rejects
-    assert r.detail == (
-        f"{P2}/rgb_front/0012.jpg and {P2}/rgb_full/0012.jpg: file missing "
-        f"(frames 10 .. 14 of sample carla/{P2}/0014)"
-    )
+    assert [f.path for f in p2.task.files if f.index == 12] == [f"{P2}/rgb_full/0012.jpg"]
+    assert p2.rejects == []
 
-    p3 = clips[P3]  # no rgb_full folder: only the rgb_front path is named
+    p3 = clips[P3]  # rgb_front only
     assert [s.meta["image_folder"] for s in p3.task.samples] == ["rgb_front"] * 3
     assert p3.rejects == []
     (tmp_path / P3 / "rgb_front" / "0021.jpg").unlink()
-    (r,) = scan(tmp_path)[P3].rejects
-    assert r.detail == (
-        f"{P3}/rgb_front/0021.jpg: file missing (frames 20 .. 24 of sample carla/{P3}/0024)"
-    )
+    again = scan(tmp_path)[P3]
+    assert again.rejects == [] and again.task == p3.task  # file presence is not in the plan
+
+    # a route with neither image folder: frames are looked for in rgb_front/
+    shutil.rmtree(tmp_path / P3 / "rgb_front")
+    bare = scan(tmp_path)[P3]
+    assert [f.path for f in bare.task.files][:1] == [f"{P3}/rgb_front/0000.jpg"]
+    assert {f.crop for f in bare.task.files} == {None}
+    assert [s.meta["image_folder"] for s in bare.task.samples] == ["rgb_front"] * 3
+
+
+def test_missing_image_rejected_at_execution(tmp_path: Path) -> None:
+    """The executor names the file the plan chose: rgb_front/ when it exists, else rgb_full/."""
+    from wisead_data.build.execute import ExecContext, run_file_clip
+    from wisead_data.frames import encode_jpeg
+
+    write_image_tree(tmp_path)
+    view = np.full((48, 64, 3), 128, np.uint8)
+    for path in tmp_path.rglob("*.jpg"):  # valid JPEGs (rgb_full: 4 views stacked)
+        full = path.parent.name == "rgb_full"
+        path.write_bytes(encode_jpeg(np.concatenate([view] * 4) if full else view, 90).data)
+    clips = scan(tmp_path)
+    ctx = ExecContext("carla", tmp_path, tmp_path / "out", plan_hash="x")
+    for clip_id, frame, sample, folder in (
+        (P1, 22, 24, "rgb_front"),
+        (P2, 12, 14, "rgb_full"),
+    ):
+        out = run_file_clip(clips[clip_id].task, ctx)
+        (r,) = out.rejects
+        assert (r.reason, r.record, r.sample_id, r.detail) == (
+            "missing_frame",
+            sample,
+            f"carla/{clip_id}/{sample:04d}",
+            f"{clip_id}/{folder}/{frame:04d}.jpg: file missing",
+        )
+        assert len(out.samples) == 2

@@ -11,10 +11,17 @@ named `routes_*` that hold measurements, at most three folder levels below the r
 HF release extracts to `TownXX/<route>/` while the index lists bare `<route>/`: a listed path
 that is missing is matched by folder name against those discovered folders, and when exactly one
 matches, its real relative path is the clip id. Index lines naming the same folder (after that
-match and path normalisation) are one route; the first line wins.
+match and path normalisation) are one route; the first line wins. A listed route whose folder
+is not on disk (a town not downloaded) is rejected as `missing_route`, one reject per candidate;
+an unreadable folder or unreadable or invalid measurements are `bad_measurements`.
 Measurements: `measurements_all.json` (a list indexed by frame) when present, else
-`measurements/%04d.json`, read lazily. Images, chosen per frame: `rgb_front/%04d.jpg` passed
-through when listed, else the top quarter (the 800x600 front view) of `rgb_full/%04d.jpg`.
+`measurements/%04d.json`, read lazily. Images, chosen per frame from the folder listings:
+`rgb_front/%04d.jpg` passed through when listed, else the top quarter (the 800x600 front view)
+of `rgb_full/%04d.jpg` when listed. A frame in neither listing still gets the file of the
+folder the route uses (`rgb_front/` when it exists or `rgb_full/` does not, else `rgb_full/`
+cropped), and its samples are planned as usual: the executor rejects them as `missing_frame`
+when the file cannot be read. So file presence is not part of the plan, and a frame restored
+after a build is recovered by `--retry-rejects`.
 """
 
 from __future__ import annotations
@@ -200,14 +207,16 @@ def _scan_route(raw: Path, route: Route, options: CarlaOptions, tmpl: Template) 
     except OSError as exc:  # strerror only: the message must not carry a local absolute path
         names, unreadable = None, f"{type(exc).__name__}: {exc.strerror or 'unreadable'}"
 
-    def whole_route(detail: str, n_frames: int | None, input_: str | None) -> ClipScan:
+    def whole_route(
+        detail: str, n_frames: int | None, input_: str | None, reason: str = "bad_measurements"
+    ) -> ClipScan:
         split = _split(weather, options)
         if n_frames is None:
-            reject = Reject("bad_measurements", detail, None, TASK, split, clip_id, None, input_)
+            reject = Reject(reason, detail, None, TASK, split, clip_id, None, input_)
             return ClipScan(clip_id, None, rejects=[reject], records=1)
         positions = grid(n_frames, options.stride)
         rejects = [
-            Reject("bad_measurements", detail, f, TASK, split, clip_id, _sid(clip_id, f), input_)
+            Reject(reason, detail, f, TASK, split, clip_id, _sid(clip_id, f), input_)
             for f in positions
             if f + HORIZON <= n_frames - 1
         ]
@@ -220,7 +229,8 @@ def _scan_route(raw: Path, route: Route, options: CarlaOptions, tmpl: Template) 
             detail = (
                 f"{clip_id}/: route folder unreadable ({unreadable}){line}. Fix: make it readable"
             )
-        elif route.same_name:
+            return whole_route(detail, route.index_frames, None)
+        if route.same_name:
             detail = (
                 f"{clip_id}/: route folder missing{line}, and {len(route.same_name)} folders of "
                 f"that name exist: {', '.join(route.same_name[:3])}. Fix: list the route by its "
@@ -230,7 +240,7 @@ def _scan_route(raw: Path, route: Route, options: CarlaOptions, tmpl: Template) 
             detail = (
                 f"{clip_id}/: route folder missing{line}. Fix: extract its tarball or drop the line"
             )
-        return whole_route(detail, route.index_frames, None)
+        return whole_route(detail, route.index_frames, None, "missing_route")
     try:
         meas = Measurements(raw, clip_id, names)
     except BadMeasurement as bad:
@@ -243,10 +253,11 @@ def _scan_route(raw: Path, route: Route, options: CarlaOptions, tmpl: Template) 
             return whole_route(detail, meas.n_frames, meas.input)
     split = "val" if weather in options.val_weathers else "train"
 
-    front = _jpegs(raw / clip_id / "rgb_front") if names.get("rgb_front") else set()
-    full = _jpegs(raw / clip_id / "rgb_full") if names.get("rgb_full") else set()
-    has_full = bool(names.get("rgb_full"))
-    route_ctx = _RouteContext(clip_id, town, weather, split, meas, front, full, has_full, tmpl)
+    has_front, has_full = bool(names.get("rgb_front")), bool(names.get("rgb_full"))
+    front = _jpegs(raw / clip_id / "rgb_front") if has_front else set()
+    full = _jpegs(raw / clip_id / "rgb_full") if has_full else set()
+    use_full = has_full and not has_front  # the folder of a frame in neither listing
+    route_ctx = _RouteContext(clip_id, town, weather, split, meas, front, full, use_full, tmpl)
 
     positions = grid(meas.n_frames, options.stride)
     samples: list[SampleSpec] = []
@@ -256,7 +267,7 @@ def _scan_route(raw: Path, route: Route, options: CarlaOptions, tmpl: Template) 
         if f + HORIZON > meas.n_frames - 1:
             skipped["short_horizon"] += 1
             continue
-        out = _sample(route_ctx, f)
+        out = _sample(route_ctx, f)  # a missing image file is rejected by the executor
         if isinstance(out, SampleSpec):
             samples.append(out)
         else:
@@ -266,7 +277,7 @@ def _scan_route(raw: Path, route: Route, options: CarlaOptions, tmpl: Template) 
         used = sorted({i for s in samples for i in s.frames or ()})
         files = []
         for i in used:
-            folder, crop = route_ctx.image(i) or ("rgb_front", None)  # every used frame has one
+            folder, crop = route_ctx.image(i)
             files.append(FrameFile(i, f"{clip_id}/{folder}/{_jpg(i)}", time_s=i / FPS, crop=crop))
         task = ClipTask(clip_id, samples, files=files, est_bytes=EST_FRAME_BYTES * len(used))
     return ClipScan(clip_id, task, rejects, skipped, records=len(positions))
@@ -281,21 +292,18 @@ class _RouteContext:
     meas: Measurements
     front: set[str]  # JPEG names listed in rgb_front/
     full: set[str]  # JPEG names listed in rgb_full/
-    has_full: bool  # rgb_full/ exists
+    use_full: bool  # a frame in neither listing is looked for in rgb_full/ (no rgb_front/)
     tmpl: Template
 
-    def image(self, i: int) -> tuple[str, tuple[float, float, float, float] | None] | None:
-        """(folder, crop) of frame i's image: rgb_front as is, else rgb_full's front view."""
+    def image(self, i: int) -> tuple[str, tuple[float, float, float, float] | None]:
+        """(folder, crop) of frame i's image: rgb_front as is, else rgb_full's front view; a
+        frame in neither listing gets the route's folder (the executor finds the file missing)."""
         name = _jpg(i)
         if name in self.front:
             return "rgb_front", None
-        if name in self.full:
+        if name in self.full or self.use_full:
             return "rgb_full", FRONT_CROP
-        return None
-
-    def missing(self, i: int) -> str:
-        where = f"{self.clip_id}/rgb_front/{_jpg(i)}"
-        return f"{where} and {self.clip_id}/rgb_full/{_jpg(i)}" if self.has_full else where
+        return "rgb_front", None
 
 
 def _sample(ctx: _RouteContext, f: int) -> SampleSpec | Reject:
@@ -332,13 +340,6 @@ def _sample(ctx: _RouteContext, f: int) -> SampleSpec | Reject:
             f"{meas.where(f)}: non-finite target or future position in frames {f} .. {f + HORIZON}",
         )
     window = tuple(range(f - HISTORY, f + 1))
-    missing = [ctx.missing(i) for i in window if ctx.image(i) is None]
-    if missing:
-        return reject(
-            "missing_frame",
-            f"{', '.join(missing)}: file missing (frames {window[0]} .. {f} of sample {sid})",
-        )
-    current_folder = (ctx.image(f) or ("",))[0]  # not missing: checked above
     tp, wp = round_waypoints(tp_raw), round_waypoints(wp_raw)
     answer = str(ctx.tmpl.answer).format(waypoints=format_waypoints(wp))
     entry = meas.frame(f)
@@ -358,7 +359,7 @@ def _sample(ctx: _RouteContext, f: int) -> SampleSpec | Reject:
             "route_frames": meas.n_frames,
             "speed": _finite_or_none(entry.get("speed")),
             "command": _int_or_none(entry.get("command")),
-            "image_folder": current_folder,  # of frame f; earlier frames may differ
+            "image_folder": ctx.image(f)[0],  # of frame f; earlier frames may differ
             "target_raw": [float(v) for v in tp_raw],
             "waypoints_raw": [[float(x), float(y)] for x, y in wp_raw],
         },
