@@ -37,6 +37,15 @@ def drama_raw(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="session")
+def lingoqa_raw(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from wisead_data.synthetic.lingoqa import make_release
+
+    root = tmp_path_factory.mktemp("lingoqa") / "raw"
+    make_release(root, seed=0)
+    return root
+
+
+@pytest.fixture(scope="session")
 def drama_corpus(drama_raw: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     from wisead_data.build.pipeline import build
 

@@ -95,20 +95,12 @@ def test_out_is_a_file_and_bad_max_side(drama_raw: Path, tmp_path: Path) -> None
     assert (code, err) == (2, "Error: --max-side -5: expected a positive number of pixels\n")
 
 
-def test_subsets_option_reaches_lingoqa(tmp_path: Path) -> None:
-    from wisead_data.synthetic.lingoqa import make_release
+def _build_lingoqa(raw: Path, tmp_path: Path, *args: str) -> tuple[int, str, str]:
+    return _run("build", "lingoqa", "--raw", str(raw), "--out", str(tmp_path / "c"), *args)
 
-    make_release(tmp_path / "raw")
-    code, out, err = _run(
-        "build",
-        "lingoqa",
-        "--raw",
-        str(tmp_path / "raw"),
-        "--out",
-        str(tmp_path / "c"),
-        "--subsets",
-        "evaluation",
-    )
+
+def test_subsets_option_reaches_lingoqa(lingoqa_raw: Path, tmp_path: Path) -> None:
+    code, out, err = _build_lingoqa(lingoqa_raw, tmp_path, "--subsets", "evaluation")
     assert code == 0, err
     assert json.loads((tmp_path / "c" / "manifests" / "lingoqa.json").read_text())["config"][
         "options"
@@ -240,42 +232,14 @@ def test_demo_refuses_a_real_corpus(drama_corpus: Path) -> None:
     assert (drama_corpus / "manifests" / "drama.json").is_file()
 
 
-def test_limit_counts_clips_of_the_selected_split(tmp_path: Path) -> None:
-    from wisead_data.synthetic.lingoqa import make_release
-
-    make_release(tmp_path / "raw")
-    code, out, err = _run(
-        "build",
-        "lingoqa",
-        "--raw",
-        str(tmp_path / "raw"),
-        "--out",
-        str(tmp_path / "c"),
-        "--split",
-        "val",
-        "--limit",
-        "1",
-    )
+def test_limit_counts_clips_of_the_selected_split(lingoqa_raw: Path, tmp_path: Path) -> None:
+    code, out, err = _build_lingoqa(lingoqa_raw, tmp_path, "--split", "val", "--limit", "1")
     assert code == 0, err
     assert "  samples  eval         val" in out
 
 
-def test_sample_larger_than_the_pool_says_so(tmp_path: Path) -> None:
-    from wisead_data.synthetic.lingoqa import make_release
-
-    make_release(tmp_path / "raw")
-    code, out, err = _run(
-        "build",
-        "lingoqa",
-        "--raw",
-        str(tmp_path / "raw"),
-        "--out",
-        str(tmp_path / "c"),
-        "--sample",
-        "500",
-        "--seed",
-        "3",
-    )
+def test_sample_larger_than_the_pool_says_so(lingoqa_raw: Path, tmp_path: Path) -> None:
+    code, out, err = _build_lingoqa(lingoqa_raw, tmp_path, "--sample", "500", "--seed", "3")
     assert code == 0, err
     line = next(x for x in out.splitlines() if x.startswith("  sample: "))
     assert (
