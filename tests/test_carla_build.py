@@ -243,3 +243,22 @@ def test_restored_frame_recovered_by_retry_rejects(tmp_path: Path) -> None:
     fresh = tmp_path / "fresh"
     build("carla", raw, fresh, workers=1, options=options, shard_size=shard_size)
     assert _content(out) == _content(fresh)
+
+
+def test_index_frame_count_disagreeing_with_measurements_is_noted(tmp_path: Path) -> None:
+    from wisead_data.build.pipeline import build
+
+    raw = tmp_path / "raw"
+    make_release(raw, seed=SEED)
+    index = raw / "dataset_index.txt"
+    lines = index.read_text().splitlines()
+    route, count = lines[0].split()
+    lines[0] = f"{route} {int(count) + 40}"
+    index.write_text("\n".join(lines) + "\n")
+    result = build("carla", raw=raw, out=tmp_path / "out")
+    assert result.manifest is not None
+    clip = route.rstrip("/")
+    assert (
+        f"{clip}: dataset_index.txt says {int(count) + 40} frames, the measurements hold "
+        f"{count} (the measurements are used)"
+    ) in result.manifest.notes

@@ -46,13 +46,20 @@ class ScanSummary:
             skipped=dict(sorted((k, v) for k, v in skipped.items() if v)),
             scan_rejects=dict(sorted(Counter(r.reason for s in scans for r in s.rejects).items())),
             templates=[t.manifest_entry() for t in templates if t.ref in used],
-            notes=src.notes(),
+            notes=src.notes() + _clip_notes(scans),
             drawn=draw[0] if draw else None,
             drawn_from=draw[1] if draw else None,
         )
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+def _clip_notes(scans: list[ClipScan], shown: int = 5) -> list[str]:
+    """The clips' own notes: the first few verbatim, then how many more."""
+    notes = [n for s in scans for n in s.notes]
+    more = [f"... and {len(notes) - shown} more clip notes"] if len(notes) > shown else []
+    return notes[:shown] + more
 
 
 def plan_path(out: Path, source: str) -> Path:

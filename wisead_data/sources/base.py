@@ -94,6 +94,7 @@ class ClipScan:
     rejects: list[Reject] = field(default_factory=list)
     skipped: Counter[str] = field(default_factory=Counter)
     records: int = 0  # raw input records that belong to this clip
+    notes: list[str] = field(default_factory=list)  # what a user should know about this clip
 
     @property
     def candidates(self) -> int:

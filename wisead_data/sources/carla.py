@@ -280,7 +280,13 @@ def _scan_route(raw: Path, route: Route, options: CarlaOptions, tmpl: Template) 
             folder, crop = route_ctx.image(i)
             files.append(FrameFile(i, f"{clip_id}/{folder}/{_jpg(i)}", time_s=i / FPS, crop=crop))
         task = ClipTask(clip_id, samples, files=files, est_bytes=EST_FRAME_BYTES * len(used))
-    return ClipScan(clip_id, task, rejects, skipped, records=len(positions))
+    notes = []
+    if route.index_frames is not None and route.index_frames != meas.n_frames:
+        notes.append(
+            f"{clip_id}: {INDEX_FILE} says {route.index_frames} frames, the measurements hold "
+            f"{meas.n_frames} (the measurements are used)"
+        )
+    return ClipScan(clip_id, task, rejects, skipped, records=len(positions), notes=notes)
 
 
 @dataclass(frozen=True)
