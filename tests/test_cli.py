@@ -245,3 +245,55 @@ def test_sample_larger_than_the_pool_says_so(lingoqa_raw: Path, tmp_path: Path) 
     assert (
         line == "  sample: 14 drawn (seed 3) of 14 candidates, 12 built; fewer than the 500 asked"
     )
+
+
+def test_file_system_refusal_is_one_line(drama_raw: Path, tmp_path: Path) -> None:
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    code, _, err = _run("build", "drama", "--raw", str(drama_raw), "--out", str(afile / "c"))
+    assert code == 1
+    assert err.startswith("Error: Not a directory (")
+    assert err.endswith("); check the path and free space\n") and err.count("\n") == 1
+
+
+def test_interrupted_build_says_how_to_resume(drama_raw: Path, tmp_path: Path) -> None:
+    """Ctrl-C mid-build: exit 130, one line, and the same command then resumes."""
+    import os
+    import signal
+    import time
+
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "sitecustomize.py").write_text(
+        "import time\nimport wisead_data.build.execute as ex\n_orig = ex.run_clip\n"
+        "def _slow(clip, ctx):\n    time.sleep(0.1)\n    return _orig(clip, ctx)\n"
+        "ex.run_clip = _slow\n"
+    )
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(site), *sys.path]))
+    out = tmp_path / "c"
+    args = [
+        sys.executable,
+        "-m",
+        "wisead_data",
+        "build",
+        "drama",
+        "--raw",
+        str(drama_raw),
+        "--out",
+        str(out),
+        "--shard-size",
+        "1",
+        "-q",
+    ]
+    proc = subprocess.Popen(
+        args, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    markers = out / "_work" / "drama" / "markers"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not (markers.is_dir() and any(markers.iterdir())):
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert (proc.returncode, stderr) == (130, "Interrupted: rerun the same command to resume.\n")
+    rerun = subprocess.run(args, capture_output=True, text=True)
+    assert rerun.returncode == 0 and ", reused " in rerun.stdout.splitlines()[0]

@@ -58,6 +58,35 @@ REJECTS = pa.schema(
 
 TABLES = {"samples": SAMPLES, "frames": FRAMES, "rejects": REJECTS}
 
+# `wisead-data query` views built from the manifests (not files): one row per listed file ...
+SHARDS_VIEW = pa.schema(
+    [
+        ("source", pa.string()),
+        ("path", pa.string()),
+        ("table", pa.string()),
+        ("split", pa.string()),
+        ("rows", pa.int64()),
+        ("bytes", pa.int64()),
+        ("sha256", pa.string()),
+    ]
+)
+# ... and one row per finished build.
+MANIFESTS_VIEW = pa.schema(
+    [
+        ("source", pa.string()),
+        ("created_at", pa.string()),
+        ("config_hash", pa.string()),
+        ("wisead_data_version", pa.string()),
+        ("records", pa.int64()),
+        ("input", pa.int64()),
+        ("samples", pa.int64()),
+        ("frames", pa.int64()),
+        ("rejects", pa.int64()),
+        ("skipped", pa.int64()),
+        ("config", pa.string()),
+    ]
+)
+
 
 def schema_to_json(schema: pa.Schema) -> list[dict[str, Any]]:
     """A plain description of an Arrow schema: [{name, type, nullable}], as in schemas/*.json."""

@@ -16,7 +16,7 @@ from .. import frames as fr
 from ..schemas import FRAMES, REJECTS, SAMPLES
 from ..sources.base import ClipTask, Reject, SampleSpec
 from .plan import ShardTask
-from .shards import ParquetSink, ShardFile, write_json_atomic, write_table
+from .shards import ParquetSink, ShardFile, marker_path, write_json_atomic, write_table
 
 
 @dataclass(frozen=True)
@@ -44,9 +44,6 @@ class ExecContext:
             "plan_hash": self.plan_hash,
         }
         return {"wisead_data": json.dumps(meta, sort_keys=True)}
-
-    def marker_path(self, shard_name: str) -> Path:
-        return self.work / "markers" / f"{shard_name}.json"
 
 
 @dataclass
@@ -271,5 +268,5 @@ def run_shard(shard: ShardTask, ctx: ExecContext) -> dict[str, Any]:
         "rejects": dict(sorted(Counter(r.reason for r in rejects).items())),
         "reject_file": reject_file.to_dict() if reject_file else None,
     }
-    write_json_atomic(ctx.marker_path(shard.name), json.dumps(marker, indent=1))
+    write_json_atomic(marker_path(ctx.out, ctx.source, shard.name), json.dumps(marker, indent=1))
     return marker

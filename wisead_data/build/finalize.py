@@ -16,6 +16,7 @@ from ..errors import CorpusError
 from ..sources.base import ClipScan, Source
 from ..templates import load_templates
 from .manifest import Manifest, build_counts, merge_rejects, now_utc
+from .shards import marker_path
 
 
 @dataclass
@@ -64,10 +65,6 @@ def _clip_notes(scans: list[ClipScan], shown: int = 5) -> list[str]:
 
 def plan_path(out: Path, source: str) -> Path:
     return out / "_work" / source / "plan.json"
-
-
-def marker_path(out: Path, source: str, shard_name: str) -> Path:
-    return out / "_work" / source / "markers" / f"{shard_name}.json"
 
 
 def valid_marker(out: Path, source: str, shard_name: str, phash: str) -> dict[str, Any] | None:

@@ -27,7 +27,6 @@ from .plan import (
     limit_clips,
     plan_hash,
     select_splits,
-    sha256_json,
     sort_clips,
 )
 from .shards import stale_temp_files, write_json_atomic, write_table
@@ -327,4 +326,4 @@ def _check_slice(num_shards: int | None, shard_index: int | None, overwrite: boo
         )
 
 
-__all__ = ["BuildResult", "build", "sha256_json"]
+__all__ = ["BuildResult", "build"]

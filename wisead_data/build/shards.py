@@ -190,3 +190,8 @@ def file_sha256(path: Path, chunk: int = 1 << 20) -> str:
         while block := fh.read(chunk):
             h.update(block)
     return h.hexdigest()
+
+
+def marker_path(out: Path, source: str, shard_name: str) -> Path:
+    """Where a shard task's completion marker lives (its own folder, written last)."""
+    return out / "_work" / source / "markers" / f"{shard_name}.json"

@@ -44,6 +44,13 @@ class Corpus:
         return sorted(p.stem for p in folder.glob("*.json")) if folder.is_dir() else []
 
     def manifest(self, source: str) -> Manifest:
+        """The source's manifest, read once per Corpus object."""
+        cache: dict[str, Manifest] = self.__dict__.setdefault("_manifests", {})
+        if source not in cache:
+            cache[source] = self._load(source)
+        return cache[source]
+
+    def _load(self, source: str) -> Manifest:
         path = self.manifest_path(source)
         if not path.is_file():
             raise CorpusError(

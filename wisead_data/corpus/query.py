@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 from typing import TYPE_CHECKING, Any
 
-from ..schemas import TABLES
+from ..schemas import MANIFESTS_VIEW, SHARDS_VIEW, TABLES
 from .layout import Corpus, sql_list
 
 if TYPE_CHECKING:
@@ -50,35 +50,9 @@ def connect(corpus: Corpus) -> duckdb.DuckDBPyConnection:
                 "config": json.dumps(m.config, sort_keys=True),
             }
         )
-    shard_schema = pa.schema(
-        [
-            ("source", pa.string()),
-            ("path", pa.string()),
-            ("table", pa.string()),
-            ("split", pa.string()),
-            ("rows", pa.int64()),
-            ("bytes", pa.int64()),
-            ("sha256", pa.string()),
-        ]
-    )
-    manifest_schema = pa.schema(
-        [
-            ("source", pa.string()),
-            ("created_at", pa.string()),
-            ("config_hash", pa.string()),
-            ("wisead_data_version", pa.string()),
-            ("records", pa.int64()),
-            ("input", pa.int64()),
-            ("samples", pa.int64()),
-            ("frames", pa.int64()),
-            ("rejects", pa.int64()),
-            ("skipped", pa.int64()),
-            ("config", pa.string()),
-        ]
-    )
-    con.register("_shards", pa.Table.from_pylist(shards, schema=shard_schema))
+    con.register("_shards", pa.Table.from_pylist(shards, schema=SHARDS_VIEW))
     con.execute("CREATE VIEW shards AS SELECT * FROM _shards")
-    con.register("_manifests", pa.Table.from_pylist(manifests, schema=manifest_schema))
+    con.register("_manifests", pa.Table.from_pylist(manifests, schema=MANIFESTS_VIEW))
     con.execute("CREATE VIEW manifests AS SELECT * FROM _manifests")
     return con
 
